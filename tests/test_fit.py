@@ -273,9 +273,6 @@ def test_different_path_finer_steps_mover_from_rest(tmp_path):
     assert not result.parameters["viscous_n_s_per_m"].identified
 
 
-@pytest.mark.xfail(strict=False, reason="known failure since the converged simulator: from this "
-                   "nominal motor the global stage can end where every point counts as "
-                   "separated contact (issue 9 stays open)")
 def test_full_simulated_bench_campaign(tmp_path):
     """Data through the real protocols, drivers and emulators on the simulated bench."""
     from labrig import campaign

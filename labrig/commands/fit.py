@@ -1,5 +1,6 @@
-"""``labrig fit FILE [--runs RUN ...] [--motor NAME|FILE] [--json] [--no-write]``: fit the motor
-model to an archive's runs and store the result in the file's ``fits`` group.
+"""``labrig fit FILE [--runs RUN ...] [--motor NAME|FILE] [--scheduler ADDRESS] [--json]
+[--no-write]``: fit the motor model to an archive's runs and store the result in the file's
+``fits`` group.
 
 Prints a table of value ± sigma, unit and identifiability verdict per parameter (with the
 simulated truth and the deviation in sigma and % beside it for simulated runs) and the reduced
@@ -16,6 +17,7 @@ import argparse
 import json
 import logging
 import sys
+from typing import Any
 
 from labrig.commands import plain
 from labrig.run.protocol import fit_protocols
@@ -42,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-poor", action="store_true",
                    help="keep (store, exit 0) a fit that failed: no degrees of freedom, most "
                         "points left out, or a reduced chi2 far from 1")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a Dask scheduler whose workers evaluate the global stage's "
+                        "candidates and multi-start (default: this process)")
     p.add_argument("-v", "--verbose", action="store_true", help="log the fit's passes")
     p.set_defaults(func=run_fit)
 
@@ -55,10 +60,11 @@ def run_fit(args: argparse.Namespace) -> int:
     logger.addHandler(handler)
     level = logger.level
     logger.setLevel(logging.INFO if args.verbose else logging.ERROR)
+    client = _client(args.scheduler)
     try:
         result = fit_archive(args.file, runs=args.runs, motor=args.motor,
                              write=not args.no_write, name=args.name,
-                             allow_poor=args.allow_poor)
+                             allow_poor=args.allow_poor, client=client)
     except FitFailedError as exc:
         print(exc.result.format_table())
         print(f"labrig: error: {exc} (not stored; --allow-poor keeps it)", file=sys.stderr)
@@ -66,6 +72,8 @@ def run_fit(args: argparse.Namespace) -> int:
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)
+        if client is not None:
+            client.close()
     if args.json:
         print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
         return 0
@@ -77,3 +85,16 @@ def run_fit(args: argparse.Namespace) -> int:
     if "fit_name" in info:
         print(f"stored as fits/{info['fit_name']} in {args.file}")
     return 0
+
+
+def _client(scheduler: str | None) -> Any:
+    """A ``dask.distributed`` client of ``scheduler`` (None: no client)."""
+    if not scheduler:
+        return None
+    from dask.distributed import Client
+
+    try:
+        return Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError) as exc:
+        raise ConnectionError(f"--scheduler: can't reach the Dask scheduler at {scheduler}: "
+                              f"{exc}") from None

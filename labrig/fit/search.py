@@ -9,21 +9,23 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    (the rows of :data:`labrig.fit.parameters.PARAMETERS` with ``search=True`` that are free:
    k3 1e8-1e11 N/m and mu 0.05-0.8 on log scales, gamma a decade either side of nominal), plus
    the nominal motor; then short soft-L1 least-squares runs (multi-start) from the best few
-   distinct candidates, each with the contact-loss selection of its start; the lowest cost of
-   all wins (the k3-mu-gamma valley is too narrow for a scan alone: 256 Sobol points missed it);
+   distinct candidates; the lowest cost of all wins;
 2. the foot gain (the amplitude curve's scale) is profiled per candidate: the amplitude model
    is linear in it, so its weighted least-squares value is one division;
-3. each candidate's points in contact loss are decided from its own parameters; its cost is a
-   truncated chi-squared over *every* point, ``sum min(r^2, cap)`` with ``cap = 25`` (5 sigma)
-   and a left-out point counting ``cap``, so candidates compare whatever they leave out and
-   explaining a point never costs more than leaving it out. Velocity residuals are in units of
-   ``sigma_v + 2 % |v|`` (the reading errors' share is not known before the slopes are);
-4. velocities: the time-domain kernel (:func:`labrig.fit.model.steady_velocity_m_s`), one
-   batched call per drive group and candidate over the points it keeps, with short windows
-   (``FitOptions.search_settle_cycles``, ``search_measure_cycles``). The physics kernel shares
-   every motor parameter across a batch (only preload and load vary), so several parameter
-   vectors cannot share one call; a batch of ~36 points already fills both cores. With a Dask
-   client the candidates are split into chunks evaluated on its workers.
+3. every velocity point is simulated at every candidate (the time-domain model covers contact
+   loss, so which points separate follows each candidate's own parameters). The cost is a
+   chi-squared whose velocity tolerance has a floor, ``sigma_v + 2 % |v| + SCAN_FLOOR v_rms``
+   (``v_rms`` the rms measured velocity): with the measurement errors alone (a few um/s against
+   mm/s) every candidate off the truth's narrow valley misses every point by hundreds of sigma,
+   and a cost truncated per point is flat there (on a bench campaign 512 Sobol points ranked
+   the truth's neighbours 73rd and below); the floored cost falls smoothly towards the valley
+   (the same neighbours ranked 5th-13th). The amplitude points keep their own errors, each
+   squared residual truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
+   weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
+4. velocities: the time-domain kernel (:meth:`labrig.fit.model.VelocityGroups.velocities`) with
+   short windows (``FitOptions.search_settle_cycles``, ``search_measure_cycles``). With a Dask
+   client the candidates are split into chunks evaluated on its workers, and the multi-start
+   runs there too.
 """
 
 from __future__ import annotations
@@ -38,16 +40,25 @@ from scipy.stats import qmc
 
 from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, amplitude_model_m
-from labrig.fit.problem import amplitude_selection, velocity_selection
+from labrig.fit.problem import amplitude_selection
 
-__all__ = ["global_search", "candidate_costs", "SEARCH_CAP"]
+__all__ = ["global_search", "candidate_costs", "refine_candidate", "scan_tolerance_m_s",
+           "SEARCH_CAP", "SCAN_FLOOR"]
 
 log = logging.getLogger("labrig.fit")
 
-#: the scan simulates the points in contact loss too (the local fit leaves them out)
-SCAN_CONTACT_LOSS = True
-#: truncation of a point's squared residual in the scan (5 sigma); a left-out point costs it
+#: truncation of an amplitude point's squared residual in the scan (5 sigma)
 SEARCH_CAP = 25.0
+#: floor of the scan's velocity tolerance, as a fraction of the rms measured velocity
+SCAN_FLOOR = 0.05
+
+
+def scan_tolerance_m_s(data: FitData) -> np.ndarray:
+    """Velocity tolerance (m/s) of the global stage per point: ``sigma_v + 2 % |v| + SCAN_FLOOR
+    v_rms`` (module docstring, item 3)."""
+    v = data.velocity["velocity_m_s"].to_numpy(float)
+    rms = float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0
+    return data.velocity["sigma_m_s"].to_numpy(float) + 0.02 * np.abs(v) + SCAN_FLOOR * rms
 
 
 def _profile_foot_gain(par: Parametrisation, data: FitData, u: np.ndarray) -> np.ndarray:
@@ -71,56 +82,46 @@ def _profile_foot_gain(par: Parametrisation, data: FitData, u: np.ndarray) -> np
     return u
 
 
-def _scan_rows(p: Any, data: FitData, groups: VelocityGroups, contact_margin: float
-               ) -> np.ndarray:
-    """Velocity rows the scan simulates: all of them when ``SCAN_CONTACT_LOSS`` (the
-    time-domain model covers contact loss too, and a candidate that leaves points out cannot
-    be pulled back by them), else those in full contact at ``p``."""
-    if SCAN_CONTACT_LOSS:
-        return np.arange(len(data.velocity))
-    return velocity_selection(p, data, groups, contact_margin)[0]
+def _amplitude_cost(p: Any, data: FitData) -> float:
+    """Truncated chi-squared of the amplitude points at motor ``p`` (a point outside the
+    model's full-contact selection costs ``SEARCH_CAP``)."""
+    if len(data.amplitude) == 0:
+        return 0.0
+    rows, _ = amplitude_selection(p, data)
+    a_data = data.amplitude["amplitude_m"].to_numpy(float)
+    a_sig = data.amplitude["sigma_m"].to_numpy(float)
+    r = (a_data[rows] - amplitude_model_m(p, data.amplitude.iloc[rows])) / a_sig[rows]
+    return float(np.sum(np.minimum(r ** 2, SEARCH_CAP))
+                 + SEARCH_CAP * (len(data.amplitude) - rows.size))
 
 
 def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.ndarray],
-                    settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
-                    contact_margin: float) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Truncated chi-squared (module docstring) of each candidate ``u`` (foot gain profiled
-    first); returns (costs, the profiled candidates). Plain data in and out, so it can run on
-    a Dask worker."""
+                    settle_cycles: int, measure_cycles: int, steps_per_cycle: int
+                    ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Scan cost (module docstring, item 3) of each candidate ``u`` (foot gain profiled first);
+    returns (costs, the profiled candidates). Plain data in and out, so it can run on a Dask
+    worker."""
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
-    tol = data.velocity["sigma_m_s"].to_numpy(float) + 0.02 * np.abs(v_data)
-    a_data = data.amplitude["amplitude_m"].to_numpy(float)
-    a_sig = data.amplitude["sigma_m"].to_numpy(float)
+    tol = scan_tolerance_m_s(data)
+    st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
+    short = min([measure_cycles, *groups.windows])
     costs, out = np.empty(len(candidates)), []
     for k, u0 in enumerate(candidates):
         u = _profile_foot_gain(par, data, np.asarray(u0, float))
         out.append(u)
         p = par.motor(u)
-        cost = 0.0
-        rows, _ = amplitude_selection(p, data)
-        if len(data.amplitude):
-            r = (a_data[rows] - amplitude_model_m(p, data.amplitude.iloc[rows])) / a_sig[rows]
-            cost += float(np.sum(np.minimum(r ** 2, SEARCH_CAP)))
-            cost += SEARCH_CAP * (len(data.amplitude) - rows.size)
+        cost = _amplitude_cost(p, data)
         if len(data.velocity):
-            used = _scan_rows(p, data, groups, contact_margin)
-            if used.size:
-                st = SimSettings(tuple(settle_cycles for _ in range(len(groups))),
-                                 None, steps_per_cycle)
-                short = min(measure_cycles, min(groups.windows))
-                v = groups.velocities(p, st, rows=used, measure_cycles=short)[0]
-                r = (v_data[used] - v[used]) / tol[used]
-                cost += float(np.sum(np.minimum(r ** 2, SEARCH_CAP)))
-            cost += SEARCH_CAP * (len(data.velocity) - used.size)
+            v = groups.velocities(p, st, measure_cycles=short)[0]
+            cost += float(np.sum(((v_data - v) / tol) ** 2))
         costs[k] = cost
     return costs, out
 
 
 def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts: Any, spc: int,
               client: Any) -> tuple[np.ndarray, list[np.ndarray]]:
-    args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc,
-            float(opts.contact_margin))
+    args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc)
     if client is None:
         return candidate_costs(par, data, cands, *args)
     n_chunks = max(1, min(len(cands), 4 * len(getattr(client, "ncores", lambda: {1: 1})())))
@@ -134,27 +135,26 @@ def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts
 
 def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: np.ndarray,
                      settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
-                     contact_margin: float, max_nfev: int) -> np.ndarray:
-    """A short soft-L1 least squares of the ``dims`` coordinates from ``u0`` (foot gain
-    profiled at every evaluation, selection of contact-loss points fixed at ``u0``), with the
-    scan's short simulations; returns the end point. Plain data in and out (Dask worker)."""
+                     max_nfev: int) -> np.ndarray:
+    """A short soft-L1 least squares of the ``dims`` coordinates from ``u0`` over every velocity
+    point in the scan's tolerance (:func:`scan_tolerance_m_s`; foot gain profiled at every
+    evaluation), with the scan's short simulations; returns the end point. Plain data in and
+    out (Dask worker)."""
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
-    tol = data.velocity["sigma_m_s"].to_numpy(float) + 0.02 * np.abs(v_data)
+    tol = scan_tolerance_m_s(data)
     u0 = _profile_foot_gain(par, data, np.asarray(u0, float))
-    used = _scan_rows(par.motor(u0), data, groups, contact_margin)
-    if used.size < dims.size:
+    if len(v_data) < dims.size:
         return u0
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
-    short = min(measure_cycles, min(groups.windows))
+    short = min([measure_cycles, *groups.windows])
     lo_b, hi_b = par.bounds()
 
     def fun(x: np.ndarray) -> np.ndarray:
         u = u0.copy()
         u[dims] = x
         u = _profile_foot_gain(par, data, u)
-        v = groups.velocities(par.motor(u), st, rows=used, measure_cycles=short)[0]
-        return (v_data[used] - v[used]) / tol[used]
+        return (v_data - groups.velocities(par.motor(u), st, measure_cycles=short)[0]) / tol
 
     x0 = np.clip(u0[dims], lo_b[dims], hi_b[dims])
     res = least_squares(fun, x0, bounds=(lo_b[dims], hi_b[dims]), method="trf",
@@ -168,7 +168,7 @@ def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: 
 def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], dims: np.ndarray,
                 opts: Any, spc: int, client: Any) -> list[np.ndarray]:
     args = (dims, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc,
-            float(opts.contact_margin), int(opts.search_refine_nfev))
+            int(opts.search_refine_nfev))
     if client is None:
         return [refine_candidate(par, data, u, *args) for u in starts]
     futures = [client.submit(refine_candidate, par, data, u, *args, pure=False) for u in starts]
@@ -214,7 +214,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
                    "start_costs": [float(c) for c in costs[order[:len(starts)]]],
                    "end_costs": [float(c) for c in c2],
                    "estimate": par.values(profiled[k]), "dask": client is not None})
-    log.info("global search: %d candidates, %d starts, best truncated cost %.4g (nominal %.4g) "
+    log.info("global search: %d candidates, %d starts, best scan cost %.4g (nominal %.4g) "
              "at %s", n_eval, len(starts), costs[k], costs[0],
              ", ".join(f"{n} {v:.4g}" for n, v in par.values(profiled[k]).items()))
     return profiled[k]
