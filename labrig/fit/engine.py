@@ -93,8 +93,8 @@ class FitOptions:
     search_points: int = 64
     search_starts: int = 4
     search_refine_nfev: int = 10
-    search_settle_cycles: int = 40
-    search_measure_cycles: int = 40
+    search_settle_cycles: int = 20
+    search_measure_cycles: int = 20
     search_seed: int = 0
     parameters: tuple[FitParameter, ...] = PARAMETERS
 
