@@ -64,9 +64,7 @@ def _add_debug_everywhere(parser: argparse.ArgumentParser) -> None:
                 _add_debug_everywhere(child)
 
 
-class Terminated(SystemExit):
-    """SIGTERM outside a run: ends the command like Ctrl-C does (``finally`` blocks, every
-    instrument's safe state, run first), exit status 143."""
+Terminated = errors.Terminated
 
 
 def _terminate(signum: int, frame: object) -> None:
@@ -87,17 +85,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     debug = bool(getattr(args, "debug", False))
+    # commands that drive instruments went to the safe state; a sweep or a file command has none
+    safe = "; every output is off" if args.command in ("run", "campaign", "bench") else ""
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         if debug:
             traceback.print_exc()
-        print("labrig: interrupted (Ctrl-C); every output is off", file=sys.stderr)
+        print(f"labrig: interrupted (Ctrl-C){safe}", file=sys.stderr)
         return errors.EXIT_SIGINT
     except Terminated:
         if debug:
             traceback.print_exc()
-        print("labrig: terminated (SIGTERM); every output is off", file=sys.stderr)
+        print(f"labrig: terminated (SIGTERM){safe}", file=sys.stderr)
         return errors.EXIT_SIGTERM
     except Exception as exc:  # noqa: BLE001 - the one error path of the command line
         if debug:

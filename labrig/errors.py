@@ -26,6 +26,17 @@ class LabrigError(Exception):
     allowed."""
 
 
+class Terminated(SystemExit):
+    """SIGTERM outside a run (the CLI's handler raises it): ends the command like Ctrl-C does
+    (``finally`` blocks, every instrument's safe state, run first), exit status 143; a sweep
+    stops ``incomplete``, resumable, as on Ctrl-C."""
+
+
+def interrupted(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is Ctrl-C or SIGTERM (the user stopped the command), not a failure."""
+    return isinstance(exc, (KeyboardInterrupt, Terminated))
+
+
 class ArchiveError(LabrigError, ValueError):
     """An archive file that cannot be used: not HDF5, not a labrig archive, a directory,
     read-only where labrig must write."""
@@ -103,6 +114,6 @@ def summary_of(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-__all__: list[Any] = ["LabrigError", "ArchiveError", "ArchiveLocked", "ArchiveMissing",
+__all__: list[Any] = ["LabrigError", "Terminated", "interrupted", "ArchiveError", "ArchiveLocked", "ArchiveMissing",
                       "describe", "run_exit_status", "reason", "error_line", "EXIT_ERROR",
                       "EXIT_SIGINT", "EXIT_SIGTERM"]

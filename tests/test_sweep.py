@@ -296,6 +296,62 @@ def test_resume_after_sigkill_keeps_finished_chunks(tmp_path, client):
         assert np.all(np.isfinite(v))
 
 
+@pytest.mark.timeout(240)
+def test_sigterm_marks_incomplete_exit_143_and_resume_matches_uninterrupted(tmp_path, client):
+    """SIGTERM (to the sweep process alone, as ``kill PID`` sends it) stops a sweep as Ctrl-C
+    does: status ``incomplete``, exit 143, finished chunks kept, ``--resume`` finishes it."""
+    text = (TINY.replace("chunk = 3", "chunk = 1").replace("settle_cycles = 40",
+                                                           "settle_cycles = 400")
+            .replace('name = "tiny"', 'name = "termed"'))
+    path = write(tmp_path, text)
+    out = tmp_path / "termed.h5"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "labrig.cli", "sweep", str(path), "--out", str(out),
+         "--workers", "1", "--progress", "lines", "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            assert line, "the sweep ended before reporting a chunk"
+            if "chunk" in line and "done" in line:
+                break
+        with h5py.File(out, "r", locking=False) as f:  # the first chunk is stored and flagged
+            assert int(f["sweeps/termed/chunks/done"][...].sum()) >= 1
+        proc.send_signal(signal.SIGTERM)
+        err = proc.stderr.read()
+        assert proc.wait(timeout=60) == 143, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    assert "Traceback" not in err, err
+    assert "labrig: terminated (SIGTERM)" in err
+    assert f"--out {out} --resume continues" in err
+    stopped = sweep.read(out, "termed")
+    assert stopped["attrs"]["status"] == "incomplete"
+    assert stopped["attrs"]["traceback"].rstrip().endswith("Terminated: 143")
+    done = np.flatnonzero(stopped["chunks"]["done"] == 1)
+    assert 1 <= done.size < 8
+    for k, v in stopped["outputs"].items():  # flagged chunks complete, the others untouched
+        assert np.all(np.isfinite(v[done])) and np.all(np.isnan(np.delete(v, done)))
+
+    spec = load_spec(path)
+    r = sweep.run_sweep(spec, out, resume=True, client=client, progress="none")
+    assert (r.kept_chunks, r.computed_chunks) == (done.size, 8 - done.size)
+    resumed = sweep.read(out, "termed")
+    assert resumed["attrs"]["status"] == "complete"
+    assert resumed["attrs"]["resumes"][0]["previous_status"] == "incomplete"
+    assert list(np.flatnonzero(resumed["chunks"]["session"] == 0)) == list(done)
+    fresh = tmp_path / "fresh.h5"
+    sweep.run_sweep(spec, fresh, client=client, progress="none")
+    uninterrupted = sweep.read(fresh, "termed")
+    for k, v in uninterrupted["outputs"].items():
+        np.testing.assert_array_equal(resumed["outputs"][k], v)
+        assert np.all(np.isfinite(v))
+
+
 def test_evaluate_chunk_is_plain_data():
     """The task gets plain dicts and arrays; a MotorParams dict round trip is all it needs."""
     base = MotorParams().to_dict()

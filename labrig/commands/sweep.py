@@ -4,8 +4,14 @@ a design-space sweep on Dask into the archive's ``sweeps/<name>`` group (``docs/
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
+
+import h5py
+import numpy as np
+
+from labrig import errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,9 +49,28 @@ def sweep_command(args: argparse.Namespace) -> int:
     print(f"sweep {spec.name}: {spec.n_variants} variants in {spec.n_chunks} chunks of "
           f"{spec.chunk} ({spec.sampling}; inputs {', '.join(spec.input_names) or 'none'}) "
           f"-> {args.out}:sweeps/{spec.name}", flush=True)
-    r = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                  resume=args.resume, progress=progress, dashboard=not args.no_dashboard)
+    try:
+        r = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                      resume=args.resume, progress=progress, dashboard=not args.no_dashboard)
+    except BaseException as exc:
+        if errors.interrupted(exc):
+            _say_kept(args, spec.name)
+        raise
     print(f"sweep {r.name}: complete, {r.n_variants} variants; {r.computed_chunks} chunks "
           f"computed, {r.kept_chunks} kept; {r.wall_s:.1f} s wall, {r.simulated_s:.1f} "
           f"trajectory-seconds simulated ({r.throughput:.2f} per wall second)", flush=True)
     return 0
+
+
+def _say_kept(args: argparse.Namespace, name: str) -> None:
+    """After Ctrl-C or SIGTERM: the chunks kept and the command that continues (stderr)."""
+    try:
+        with h5py.File(args.out, "r") as f:
+            g = f[f"sweeps/{name}"]
+            done, total = int(np.count_nonzero(g["chunks/done"][...] == 1)), int(g.attrs["n_chunks"])
+            status = str(g.attrs["status"])
+    except (OSError, KeyError):  # stopped before the sweep group existed
+        return
+    again = shlex.join(["labrig", "sweep", str(args.spec), "--out", str(args.out), "--resume"])
+    print(f"sweep {name}: {status}, {done}/{total} chunks kept in {args.out} ({again} "
+          "continues)", file=sys.stderr, flush=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 import time
 import traceback
@@ -20,7 +21,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from labrig import store
+from labrig import errors, store
 from labrig.store import sweeps as SW
 from labrig.sweep.spec import OUTPUTS, SweepSpec
 from labrig.sweep.task import evaluate_chunk
@@ -57,10 +58,26 @@ def local_cluster(n_workers: int, dashboard: bool = True) -> Any:
     single-threaded), everything listening on 127.0.0.1."""
     from dask.distributed import LocalCluster
 
-    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                        host="127.0.0.1",
-                        dashboard_address="127.0.0.1:0" if dashboard else None,
-                        silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"})
+    # SIGINT blocked while the cluster starts: its IO-loop thread, and every thread and worker
+    # process it starts (even a restarted one), inherit the mask, so a Ctrl-C at the terminal
+    # (sent to the whole process group) reaches this process only, which closes the cluster,
+    # instead of printing each worker's KeyboardInterrupt traceback. A Ctrl-C during the start
+    # is delivered once the mask is restored.
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    cluster = None
+    try:
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0" if dashboard else None,
+                               silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"})
+    finally:
+        try:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        except BaseException:
+            if cluster is not None:
+                cluster.close()
+            raise
+    return cluster
 
 
 def _dashboard(client: Any) -> str:
@@ -165,9 +182,10 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike[str], *, scheduler: str | 
                 print(f"sweep {spec.name}: Dask dashboard {link}", file=stream, flush=True)
             try:
                 result = _compute(spec, writer, pending, kept, client, progress, stream)
-            except BaseException:
-                writer.finish("failed" if not isinstance(sys.exc_info()[1], KeyboardInterrupt)
-                              else "incomplete", traceback.format_exc())
+            except BaseException as exc:
+                # Ctrl-C or SIGTERM: stopped, resumable; anything else: failed (also resumable)
+                writer.finish("incomplete" if errors.interrupted(exc) else "failed",
+                              traceback.format_exc())
                 raise
             writer.finish("complete")
         finally:
