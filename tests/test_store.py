@@ -362,7 +362,7 @@ def test_cli_show_and_export(path, tmp_path, capsys):
     _write_example(path)
     assert cli_main(["show", str(path)]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0].endswith("2 run(s), 0 fit(s)")
+    assert out[0].endswith("2 run(s), 0 fit(s), 0 sweep(s)")
     header, first, second = out[1].split(), out[2].split(), out[3].split()
     assert header == ["run", "protocol", "status", "mode", "points", "traces", "started_utc"]
     assert first[:6] == ["run-0001", "frequency_sweep", "complete", "sim", "6", "5"]
@@ -384,3 +384,48 @@ def test_cli_show_and_export(path, tmp_path, capsys):
     assert (out_dir / "run-0002.csv").exists()
     assert cli_main(["export", str(path), "--csv", str(out_dir), "--run", "run-0099"]) == 2
     assert "run-0099" in capsys.readouterr().err
+
+
+def _write_sweep(path, name, done_chunks):
+    """A 5-variant sweep (chunks of 2: 2 + 2 + 1 variants) with ``done_chunks`` written."""
+    from labrig.store import sweeps as SW
+
+    with store.open(path, "a") as archive:
+        f = archive.h5
+        SW.create_sweep(f, name, inputs={"preload_n": (np.array([1.0, 1, 2, 2, 3]), "N"),
+                                         "mu": (np.array([0.2, 0.3, 0.2, 0.3, 0.2]), "1")},
+                        outputs={"stall_force_n": "N", "no_load_speed_m_s": "m/s"}, chunk=2,
+                        attrs={"sampling": "latin_hypercube"})
+        w = SW.SweepWriter(f["sweeps"][name], session=0)
+        for c in done_chunks:
+            k = w.chunk_slice(c).stop - w.chunk_slice(c).start
+            w.write_chunk(c, {"stall_force_n": np.ones(k), "no_load_speed_m_s": np.ones(k)})
+        w.finish("complete" if len(done_chunks) == 3 else "incomplete")
+
+
+def test_cli_show_lists_sweeps_beside_runs(path, tmp_path, capsys):
+    only = tmp_path / "maps.h5"
+    _write_sweep(only, "partial", done_chunks=[0, 2])
+    _write_sweep(only, "whole", done_chunks=[0, 1, 2])
+    assert cli_main(["show", str(only)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"{only}: 0 run(s), 0 fit(s), 2 sweep(s)"
+    assert out[1].startswith("sweep partial: incomplete, 3/5 variants done (2/3 chunks), latin_hypercube")
+    assert out[2] == "  inputs:  preload_n [N] 3 values 1..3, mu [1] 2 values 0.2..0.3"
+    assert out[3] == "  outputs: stall_force_n [N], no_load_speed_m_s [m/s]"
+    assert out[4].startswith("sweep whole: complete, 5/5 variants done (3/3 chunks)")
+    assert cli_main(["show", str(only), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    partial = shown["sweeps"][0]
+    assert (partial["sweep"], partial["status"], partial["variants_done"],
+            partial["n_variants"]) == ("partial", "incomplete", 3, 5)
+    assert partial["inputs"]["preload_n"] == {"unit": "N", "n_values": 3, "min": 1.0, "max": 3.0}
+    assert partial["outputs"] == {"stall_force_n": "N", "no_load_speed_m_s": "m/s"}
+
+    _write_example(path)  # runs and a sweep in one archive: both listed
+    _write_sweep(path, "beside", done_chunks=[1])
+    assert cli_main(["show", str(path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("2 run(s), 0 fit(s), 1 sweep(s)")
+    assert out[2].startswith("run-0001") and out[3].startswith("run-0002")
+    assert out[4].startswith("sweep beside: incomplete, 2/5 variants done (1/3 chunks)")

@@ -1,7 +1,7 @@
 """``labrig show`` and ``labrig export``: look into an archive file without writing Python.
 
-``labrig show FILE`` lists the runs (protocol, status, mode, point and trace counts, UTC start)
-and fits. ``labrig export FILE --csv DIR`` writes ``DIR/<run>.csv`` (the points table, one row
+``labrig show FILE`` lists the runs (protocol, status, mode, point and trace counts, UTC start),
+fits and sweeps (status, variants done of the total, inputs and outputs with their units). ``labrig export FILE --csv DIR`` writes ``DIR/<run>.csv`` (the points table, one row
 per point) and ``DIR/<run>.json`` (the run's attributes, column units and trace channels).
 """
 
@@ -14,11 +14,12 @@ from typing import Any
 
 from labrig import store
 from labrig.commands import plain
+from labrig.store.sweeps import sweep_names, sweep_summary
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``show`` and ``export`` to the ``labrig`` parser."""
-    s = subparsers.add_parser("show", help="list the runs and fits of an archive file",
+    s = subparsers.add_parser("show", help="list the runs, fits and sweeps of an archive file",
                               description=plain(__doc__))
     s.add_argument("file", type=Path, help="archive (.h5) file")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -55,10 +56,12 @@ def run_show(args: argparse.Namespace) -> int:
         rows = [_summary(r) for r in archive.runs]
         fits = [{k: f[k] for k in ("name", "model_version", "runs_used", "created_utc")}
                 for f in archive.fits()]
+        sweeps = [sweep_summary(archive.h5, n) for n in sweep_names(archive.h5)]
     if args.json:
-        print(json.dumps({"file": str(args.file), "runs": rows, "fits": fits}, indent=2))
+        print(json.dumps({"file": str(args.file), "runs": rows, "fits": fits, "sweeps": sweeps},
+                         indent=2))
         return 0
-    print(f"{args.file}: {len(rows)} run(s), {len(fits)} fit(s)")
+    print(f"{args.file}: {len(rows)} run(s), {len(fits)} fit(s), {len(sweeps)} sweep(s)")
     if rows:
         keys = list(rows[0])
         width = {k: max(len(k), *(len(str(r[k])) for r in rows)) for k in keys}
@@ -68,7 +71,21 @@ def run_show(args: argparse.Namespace) -> int:
     for f in fits:
         print(f"fit {f['name']}: model {f['model_version']}, runs {', '.join(f['runs_used'])}, "
               f"{f['created_utc']}")
+    for sw in sweeps:
+        print(_sweep_lines(sw))
     return 0
+
+
+def _sweep_lines(sw: dict[str, Any]) -> str:
+    """``sweep NAME: status, done/total variants ...`` then its inputs and outputs with units."""
+    inputs = [f"{k} [{i['unit']}] {i['n_values']} value{'s' * (i['n_values'] != 1)}"
+              + (f" {i['min']:g}..{i['max']:g}" if i["n_values"] > 1 else f" {i['min']:g}")
+              for k, i in sw["inputs"].items()]
+    outputs = [f"{k} [{u}]" for k, u in sw["outputs"].items()]
+    return (f"sweep {sw['sweep']}: {sw['status']}, {sw['variants_done']}/{sw['n_variants']} "
+            f"variants done ({sw['chunks_done']}/{sw['n_chunks']} chunks), {sw['sampling']}, "
+            f"{sw['created_utc']}\n  inputs:  {', '.join(inputs) or '(none: one variant)'}"
+            f"\n  outputs: {', '.join(outputs)}")
 
 
 def run_export(args: argparse.Namespace) -> int:

@@ -21,7 +21,7 @@ from labrig.store.jsonattr import check_text, from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
 
 __all__ = ["SWEEPS_GROUP", "SweepWriter", "create_sweep", "open_sweep_writer", "read_sweep",
-           "sweep_names", "SWEEP_STATUSES"]
+           "sweep_names", "sweep_summary", "SWEEP_STATUSES"]
 
 SWEEPS_GROUP = "sweeps"
 INPUTS = "inputs"
@@ -178,3 +178,28 @@ def read_sweep(h5: h5py.File, name: str) -> dict[str, Any]:
     chunks = {k: g[CHUNKS][k][...] for k in ("done", "session", "wall_s", "simulated_s")}
     return {"name": name, "inputs": inputs, "outputs": outputs, "units": units,
             "chunks": chunks, "attrs": attrs}
+
+
+def sweep_summary(h5: h5py.File, name: str) -> dict[str, Any]:
+    """What ``labrig show`` lists of ``sweeps/<name>`` (no output data read): status, variants
+    and chunks done of the total, sampling, each input's unit, number of distinct values and
+    range, each output's unit, creation time."""
+    g = h5[SWEEPS_GROUP][name]
+    n, chunk = int(g.attrs["n_variants"]), int(g.attrs["chunk"])
+    done = np.flatnonzero(g[CHUNKS]["done"][...] == 1)
+    variants_done = int(sum(min((c + 1) * chunk, n) - c * chunk for c in done))
+    inputs = {}
+    for k in json.loads(g.attrs["input_names"]):
+        values = g[INPUTS][k][...]
+        inputs[k] = {"unit": str(g[INPUTS][k].attrs["unit"]),
+                     "n_values": int(np.unique(values).size),
+                     "min": float(np.min(values)) if values.size else float("nan"),
+                     "max": float(np.max(values)) if values.size else float("nan")}
+    outputs = {k: str(g[OUTPUTS][k].attrs["unit"]) for k in json.loads(g.attrs["output_names"])}
+    sampling = from_json(g.attrs["sampling"]) if "sampling" in g.attrs else ""
+    if sampling == "grid" and "grid_shape" in g.attrs:
+        sampling += " " + "x".join(str(int(d)) for d in from_json(g.attrs["grid_shape"]))
+    return {"sweep": name, "status": str(g.attrs["status"]), "variants_done": variants_done,
+            "n_variants": n, "chunks_done": int(done.size), "n_chunks": int(g.attrs["n_chunks"]),
+            "sampling": sampling, "inputs": inputs, "outputs": outputs,
+            "created_utc": str(g.attrs.get("created_utc", ""))}
