@@ -28,7 +28,7 @@ class StepResolution(Protocol):
         draw="labrig.report.figures:draw_step", model="labrig.report.curves:step_model")
     params: ClassVar[tuple[Param, ...]] = (
         Param("cycles_list", "1,2,5,10,20,50", "", "burst lengths (drive cycles), comma-separated",
-              kind=str),
+              kind=str, allowed="comma-separated whole numbers in [1, 1000000]"),
         Param("repeats", 3, "", "bursts per length", 1, 1000, kind=int),
         Param("rest_s", 0.05, "s", "wait after a burst before reading the encoder", 0.0, 60.0),
         P.PRELOAD, *P.DRIVE,

@@ -201,3 +201,46 @@ def test_entry_points_register_protocols_of_other_packages(tmp_path, monkeypatch
     finally:
         unregister_protocol("tap")
         sys.modules.pop("mylab_protocols", None)
+
+
+@pytest.mark.parametrize("param, line", [
+    (Param("flag", True, "", "a switch", kind=bool), "flag = true  (true|false) a switch"),
+    (Param("flag", False, "", "a switch", kind=bool), "flag = false  (true|false) a switch"),
+    (Param("n", 30, "", "count", 1, 2_000_000, kind=int),
+     "n = 30  (whole number in [1, 2000000]) count"),
+    (Param("n", 3, "", "count", 0, kind=int), "n = 3  (whole number >= 0) count"),
+    (Param("x_v", 1.5, "V", "level", 0.0, 140.0), "x_v = 1.5 V  (number in [0, 140]) level"),
+    (Param("x_v", 1.5, "V", "level", hi=1e-3), "x_v = 1.5 V  (number <= 0.001) level"),
+    (Param("x_v", 1.5, "V", "level"), "x_v = 1.5 V  (any number) level"),
+    (Param("mode", "log", "", "steps", choices=("log", "linear")),
+     "mode = 'log'  (log|linear) steps"),
+    (Param("name", "a", "", "label", kind=str), "name = 'a'  (text) label"),
+    (Param("lst", "1,2", "", "list", kind=str, allowed="comma-separated whole numbers"),
+     "lst = '1,2'  (text: comma-separated whole numbers) list"),
+])
+def test_list_line_of_each_setting_type(param, line):
+    assert param.describe() == line
+
+
+def test_labrig_list_prints_no_numeric_range_for_booleans_or_text(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "both_directions = true  (true|false) also measure in reverse" in out
+    assert "spacing = 'log'  (log|linear)" in out
+    assert "points = 16000  (whole number in [100, 2000000])" in out
+    assert ("cycles_list = '1,2,5,10,20,50'  (text: comma-separated whole numbers in "
+            "[1, 1000000])") in out
+    assert "inf" not in out and "e+" not in out
+    for name, cls in registered_protocols().items():  # every setting has its own line
+        for p in cls.params:
+            assert f"    {p.describe()}" in out, (name, p.name)
+
+
+def test_bad_setting_messages_say_what_is_allowed():
+    p = Param("n", 30, "", "count", 100, 2_000_000, kind=int)
+    with pytest.raises(ValueError, match=r"'n' = 'abc' must be a whole number in \[100, 2000000\]$"):
+        p.validate("abc", "proto")
+    with pytest.raises(ValueError, match=r"outside the allowed range \[100, 2000000\]$"):
+        p.validate(3e7, "proto")
+    with pytest.raises(ValueError, match="must be true or false"):
+        Param("flag", True, "", "a switch", kind=bool).validate("maybe", "proto")

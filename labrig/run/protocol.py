@@ -46,6 +46,8 @@ class Param:
     hi: float = math.inf
     choices: tuple[Any, ...] = ()
     kind: type = float
+    #: what a ``str`` parameter accepts, as ``labrig list`` says it (checked by the protocol)
+    allowed: str = ""
 
     def validate(self, value: Any, owner: str) -> Any:
         """Return ``value`` converted to the parameter's type, or raise ``ValueError`` naming the
@@ -64,23 +66,47 @@ class Param:
         try:
             v = self.kind(value)
         except (TypeError, ValueError):
-            raise ValueError(f"{label} = {value!r} must be {self.kind.__name__} "
-                             f"in [{self.lo:g}, {self.hi:g}] {self.unit}") from None
+            allowed = self.allowed_values()
+            article = "" if allowed.startswith("any") else "a "
+            raise ValueError(f"{label} = {value!r} must be {article}{allowed} "
+                             f"{self.unit}".rstrip()) from None
         if self.kind is str:
             return v
         if self.kind is int and float(value) != v:
             raise ValueError(f"{label} = {value!r} must be a whole number")
         if isinstance(v, float) and math.isnan(v) or not self.lo <= v <= self.hi:
             raise ValueError(f"{label} = {value!r} is outside the allowed range "
-                             f"[{self.lo:g}, {self.hi:g}] {self.unit}".rstrip())
+                             f"[{self._fmt(self.lo)}, {self._fmt(self.hi)}] {self.unit}".rstrip())
         return v
 
+    def allowed_values(self) -> str:
+        """What the parameter accepts, as ``--set NAME=VALUE`` takes it: ``a|b`` (choices),
+        ``true|false``, a whole number or a number in ``[lo, hi]`` (``>= lo``, ``<= hi`` or
+        ``any number`` when a bound is infinite), ``text`` (and its ``allowed`` note)."""
+        if self.choices:
+            return "|".join(str(c) for c in self.choices)
+        if self.kind is bool:
+            return "true|false"
+        if self.kind is str:
+            return f"text: {self.allowed}" if self.allowed else "text"
+        what, fmt = "whole number" if self.kind is int else "number", self._fmt
+        lo, hi = math.isfinite(self.lo), math.isfinite(self.hi)
+        if lo and hi:
+            return f"{what} in [{fmt(self.lo)}, {fmt(self.hi)}]"
+        if lo or hi:
+            return f"{what} {'>=' if lo else '<='} {fmt(self.lo if lo else self.hi)}"
+        return f"any {what}"
+
+    def _fmt(self, bound: float) -> str:
+        return str(int(bound)) if self.kind is int and math.isfinite(bound) else f"{bound:g}"
+
     def describe(self) -> str:
-        """One line for ``labrig list``."""
-        allowed = (f"one of {list(self.choices)}" if self.choices
-                   else f"[{self.lo:g}, {self.hi:g}]")
+        """One line for ``labrig list``: name, default as ``--set`` takes it, unit, allowed
+        values, meaning."""
+        default = (str(self.default).lower() if isinstance(self.default, bool)
+                   else repr(self.default))
         unit = f" {self.unit}" if self.unit else ""
-        return f"{self.name} = {self.default!r}{unit}  ({allowed}) {self.doc}"
+        return f"{self.name} = {default}{unit}  ({self.allowed_values()}) {self.doc}"
 
 
 @dataclass
