@@ -12,12 +12,13 @@ import h5py
 import numpy as np
 
 from labrig import errors
+from labrig.commands import plain
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="design-space sweep (speed, stall force, power, efficiency, "
                        "... over motor, drive and preload) on Dask into an archive",
-                       description=__doc__.splitlines()[0])
+                       description=plain(__doc__))
     p.add_argument("spec", type=Path, help="sweep spec (TOML, see data/sweeps/example.toml)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE",
                    help="archive (.h5) to write sweeps/<name> into (created if missing)")
