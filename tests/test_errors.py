@@ -207,6 +207,96 @@ def test_read_only_archive_readers_work_writers_say_so(tmp_path, capsys):
     assert "Traceback" not in err
 
 
+# -- bad arguments and spec files of sweep, show and export (a stranger following the README) --
+
+def _spec(tmp: Path, old: str, new: str) -> Path:
+    """The example sweep spec with one edit (a typo)."""
+    text = SWEEP_SPEC.read_text()
+    assert old in text
+    path = tmp / "typo.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _sweep(spec: Path | str, out: Path, *extra: str) -> list[str]:
+    return ["sweep", str(spec), "--out", str(out), "--progress", "none", "--no-dashboard", *extra]
+
+
+BAD_ARGUMENTS = {
+    # case: (argv from (tmp, out archive, archive with one run), names the message must hold)
+    "sweep: no spec file": (lambda t, o, a: _sweep(t / "nosuch.toml", o),
+                            ["sweep spec", "nosuch.toml", "does not exist"]),
+    "sweep: spec is a directory": (lambda t, o, a: _sweep(t, o),
+                                   ["sweep spec", str(Path("x")), "is a directory", "TOML file"]),
+    "sweep: spec not TOML": (lambda t, o, a: _sweep(_write(t / "s.toml", "a,b\n1,2\n"), o),
+                             ["s.toml", "not valid TOML", "line 1"]),
+    "sweep: spec binary": (lambda t, o, a: _sweep(_write(t / "s.toml", b"\x89HDF\r\n\xff"), o),
+                           ["s.toml", "not UTF-8 text"]),
+    "sweep: spec is an HDF5 file": (lambda t, o, a: _sweep(a, o), ["one.h5", "not UTF-8 text"]),
+    "sweep: typo'd key": (lambda t, o, a: _sweep(_spec(t, "\nchunk = ", "\nchunck = "), o),
+                          ["typo.toml", "sweep.chunck", "allowed: chunk,"]),
+    "sweep: typo'd table": (lambda t, o, a: _sweep(_spec(t, "[fixed]", "[fixd]"), o),
+                            ["typo.toml", "'fixd'", "allowed: [sweep], [fixed], [inputs]"]),
+    "sweep: typo'd input kind": (lambda t, o, a: _sweep(_spec(t, "log_grid = [", "log_gird = ["), o),
+                                 ["typo.toml", "inputs.k3_n_per_m.log_gird",
+                                  "allowed: grid, log_grid, values"]),
+    "sweep: typo'd input name": (lambda t, o, a: _sweep(_spec(t, "\nmu = {", "\nmew = {"), o),
+                                 ["typo.toml", "unknown parameter 'mew'", "allowed:"]),
+    "sweep: typo'd output": (lambda t, o, a: _sweep(_spec(t, '"efficiency"', '"eficiency"'), o),
+                             ["typo.toml", "unknown output 'eficiency'", "efficiency"]),
+    "sweep: --workers -1": (lambda t, o, a: _sweep(SWEEP_SPEC, o, "--workers", "-1"),
+                            ["--workers = -1", "integer >= 1"]),
+    "sweep: --workers 0": (lambda t, o, a: _sweep(SWEEP_SPEC, o, "--workers", "0"),
+                           ["--workers = 0", "integer >= 1"]),
+    "sweep: --workers two": (lambda t, o, a: _sweep(SWEEP_SPEC, o, "--workers", "two"),
+                             ["--workers", "invalid int value: 'two'", "labrig sweep --help"]),
+    "sweep: --workers with --scheduler": (
+        lambda t, o, a: _sweep(SWEEP_SPEC, o, "--workers", "2", "--scheduler", "tcp://h:1"),
+        ["--workers", "--scheduler"]),
+    "sweep: --resume, no archive": (lambda t, o, a: _sweep(SWEEP_SPEC, o, "--resume"),
+                                    ["--resume", "no archive at", "out.h5", "without --resume"]),
+    "sweep: --resume, no such sweep": (lambda t, o, a: _sweep(SWEEP_SPEC, a, "--resume"),
+                                       ["--resume", "one.h5", "no sweep 'example'",
+                                        "without --resume"]),
+    "export: --csv is a file": (lambda t, o, a: ["export", str(a), "--csv",
+                                                 str(_write(t / "f.csv", "x\n"))],
+                                ["--csv", "f.csv", "is a file", "directory"]),
+    "export: --run not in the file": (lambda t, o, a: ["export", str(a), "--csv", str(t / "c"),
+                                                       "--run", "run-0009"],
+                                      ["run-0009", "one.h5", "runs: run-0001"]),
+    "show: no file argument": (lambda t, o, a: ["show"], ["show", "required", "file"]),
+}
+
+
+def _write(path: Path, data: str | bytes) -> Path:
+    path.write_bytes(data if isinstance(data, bytes) else data.encode())
+    return path
+
+
+@pytest.mark.parametrize("case", list(BAD_ARGUMENTS))
+def test_bad_sweep_show_export_arguments_are_one_error_line(case, tmp_path, capsys):
+    argv_of, names = BAD_ARGUMENTS[case]
+    out = tmp_path / "out.h5"
+    one = _archive(tmp_path / "one.h5")
+    before = one.read_bytes()
+    argv = argv_of(tmp_path, out, one)
+    names = [str(tmp_path) if n == str(Path("x")) else n for n in names]
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own refusals exit from parse_args
+        code = exc.code
+    captured = capsys.readouterr()
+    err = captured.err
+    assert code == 2, err
+    assert err.startswith("labrig: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err, err
+    for name in names:
+        assert name in err, (name, err)
+    assert captured.out == ""  # refused before the sweep's first line
+    assert not out.exists()  # nothing created
+    assert one.read_bytes() == before
+
+
 def test_debug_shows_the_traceback(tmp_path, capsys):
     path = _make("text", tmp_path)
     assert main(["--debug", "show", str(path)]) == 2
@@ -383,3 +473,55 @@ def test_ctrl_c_and_sigterm_exit_130_and_143_after_the_safe_state(sig, status, r
         assert run.status == "aborted"
         assert run.n_points >= 2
         assert "safe state problems" not in run.traceback
+
+
+SLOW_SWEEP = """
+[sweep]
+name = "slow"
+outputs = ["no_load_speed_m_s"]
+chunk = 1
+settle_cycles = 400
+measure_cycles = 30
+steps_per_cycle = 200
+
+[fixed]
+mover_mass_kg = 0.05
+
+[inputs]
+preload_n = { values = [3.0, 4.0, 5.0, 6.0] }
+mu = { values = [0.25, 0.3, 0.35, 0.4] }
+"""
+
+
+@pytest.mark.timeout(240)
+def test_ctrl_c_in_the_middle_of_a_sweep_exit_130_incomplete_no_traceback(tmp_path):
+    """Ctrl-C at a terminal signals the whole process group (the Dask workers too): one line
+    per outcome, no worker's KeyboardInterrupt traceback, the sweep left resumable."""
+    spec = tmp_path / "slow.toml"
+    spec.write_text(SLOW_SWEEP)
+    out = tmp_path / "slow.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "labrig", "sweep", str(spec), "--out",
+                             str(out), "--workers", "1", "--progress", "lines", "--no-dashboard"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            assert line, "the sweep ended before reporting a chunk"
+            if "chunk" in line and "done" in line:
+                break
+        os.killpg(proc.pid, signal.SIGINT)  # as the terminal does
+        err = proc.stderr.read()
+        assert proc.wait(timeout=60) == 130, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1] == "labrig: interrupted (Ctrl-C)", err
+    assert f"--out {out} --resume continues" in err
+    with h5py.File(out, "r") as f:
+        g = f["sweeps/slow"]
+        assert g.attrs["status"] == "incomplete"
+        assert 1 <= int(g["chunks/done"][...].sum()) < 16

@@ -91,6 +91,9 @@ def _sweep_lines(sw: dict[str, Any]) -> str:
 def run_export(args: argparse.Namespace) -> int:
     with _open(args.file) as archive:
         runs = [archive.run(n) for n in args.run] if args.run else archive.runs
+        if args.csv.exists() and not args.csv.is_dir():
+            raise ValueError(f"--csv {args.csv} is a file; give a directory (created if "
+                             "missing)")
         args.csv.mkdir(parents=True, exist_ok=True)
         for run in runs:
             df = run.points

@@ -11,8 +11,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from labrig import errors
+from labrig import errors, store
 from labrig.commands import plain
+from labrig.store import sweeps as SW
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,6 +47,10 @@ def sweep_command(args: argparse.Namespace) -> int:
         raise ValueError("--workers sizes the embedded cluster; it can't be combined with "
                          "--scheduler")
     spec = load_spec(args.spec)  # every spec error before any work starts
+    if args.out.exists():  # a directory, not HDF5, read-only, ...: before anything is printed
+        store.check_writable(args.out)
+    if args.resume:
+        _check_resumable(args.out, spec.name)
     progress = args.progress or ("bar" if sys.stderr.isatty() else "lines")
     print(f"sweep {spec.name}: {spec.n_variants} variants in {spec.n_chunks} chunks of "
           f"{spec.chunk} ({spec.sampling}; inputs {', '.join(spec.input_names) or 'none'}) "
@@ -61,6 +66,20 @@ def sweep_command(args: argparse.Namespace) -> int:
           f"computed, {r.kept_chunks} kept; {r.wall_s:.1f} s wall, {r.simulated_s:.1f} "
           f"trajectory-seconds simulated ({r.throughput:.2f} per wall second)", flush=True)
     return 0
+
+
+def _check_resumable(out: Path, name: str) -> None:
+    """``--resume`` needs ``sweeps/<name>`` in ``out``: else a ValueError saying what is there."""
+    if not out.exists():
+        raise ValueError(f"--resume: no archive at {out}, so no sweep {name!r} to resume; "
+                         "run without --resume to start it")
+    with store.open(out, "r") as archive:
+        names = SW.sweep_names(archive.h5)
+    if name not in names:
+        others = (f"; or resume one of {', '.join(names)} with the spec that made it" if names
+                  else "")
+        raise ValueError(f"--resume: {out} has no sweep {name!r} to resume; run without "
+                         f"--resume to start it{others}")
 
 
 def _say_kept(args: argparse.Namespace, name: str) -> None:

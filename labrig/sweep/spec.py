@@ -151,9 +151,16 @@ class SweepSpec:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate the spec file at ``path`` (``ValueError`` naming it on any problem)."""
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"sweep spec {p} is a directory; give a TOML file (e.g. "
+                         "data/sweeps/example.toml)")
     if not p.is_file():
         raise FileNotFoundError(f"sweep spec {p} does not exist")
-    return parse_spec(p.read_text(encoding="utf-8"), str(p), base_dir=p.parent)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"sweep spec {p} is not UTF-8 text: a TOML file is expected") from None
+    return parse_spec(text, str(p), base_dir=p.parent)
 
 
 def _num(src: str, field: str, value: Any) -> float:
