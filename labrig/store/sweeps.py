@@ -187,7 +187,7 @@ def sweep_summary(h5: h5py.File, name: str) -> dict[str, Any]:
     g = h5[SWEEPS_GROUP][name]
     n, chunk = int(g.attrs["n_variants"]), int(g.attrs["chunk"])
     done = np.flatnonzero(g[CHUNKS]["done"][...] == 1)
-    variants_done = int(sum(min((c + 1) * chunk, n) - c * chunk for c in done))
+    variants_done = int(np.sum(np.minimum((done + 1) * chunk, n) - done * chunk))
     inputs = {}
     for k in json.loads(g.attrs["input_names"]):
         values = g[INPUTS][k][...]
