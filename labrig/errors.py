@@ -114,6 +114,6 @@ def summary_of(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-__all__: list[Any] = ["LabrigError", "Terminated", "interrupted", "ArchiveError", "ArchiveLocked", "ArchiveMissing",
-                      "describe", "run_exit_status", "reason", "error_line", "EXIT_ERROR",
-                      "EXIT_SIGINT", "EXIT_SIGTERM"]
+__all__: list[Any] = ["LabrigError", "Terminated", "interrupted", "ArchiveError",
+                      "ArchiveLocked", "ArchiveMissing", "describe", "run_exit_status", "reason",
+                      "error_line", "EXIT_ERROR", "EXIT_SIGINT", "EXIT_SIGTERM"]

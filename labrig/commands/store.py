@@ -1,8 +1,9 @@
 """``labrig show`` and ``labrig export``: look into an archive file without writing Python.
 
 ``labrig show FILE`` lists the runs (protocol, status, mode, point and trace counts, UTC start),
-fits and sweeps (status, variants done of the total, inputs and outputs with their units). ``labrig export FILE --csv DIR`` writes ``DIR/<run>.csv`` (the points table, one row
-per point) and ``DIR/<run>.json`` (the run's attributes, column units and trace channels).
+fits and sweeps (status, variants done of the total, inputs and outputs with their units).
+``labrig export FILE --csv DIR`` writes ``DIR/<run>.csv`` (the points table, one row per point)
+and ``DIR/<run>.json`` (the run's attributes, column units and trace channels).
 """
 
 from __future__ import annotations

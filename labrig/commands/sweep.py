@@ -87,8 +87,8 @@ def _say_kept(args: argparse.Namespace, name: str) -> None:
     try:
         with h5py.File(args.out, "r") as f:
             g = f[f"sweeps/{name}"]
-            done, total = int(np.count_nonzero(g["chunks/done"][...] == 1)), int(g.attrs["n_chunks"])
-            status = str(g.attrs["status"])
+            done = int(np.count_nonzero(g["chunks/done"][...] == 1))
+            total, status = int(g.attrs["n_chunks"]), str(g.attrs["status"])
     except (OSError, KeyError):  # stopped before the sweep group existed
         return
     again = shlex.join(["labrig", "sweep", str(args.spec), "--out", str(args.out), "--resume"])
