@@ -9,6 +9,7 @@ finished chunks kept.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -17,6 +18,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Iterator
 from typing import Any, TextIO
 
 import numpy as np
@@ -58,26 +60,38 @@ def local_cluster(n_workers: int, dashboard: bool = True) -> Any:
     single-threaded), everything listening on 127.0.0.1."""
     from dask.distributed import LocalCluster
 
-    # SIGINT blocked while the cluster starts: its IO-loop thread, and every thread and worker
-    # process it starts (even a restarted one), inherit the mask, so a Ctrl-C at the terminal
-    # (sent to the whole process group) reaches this process only, which closes the cluster,
-    # instead of printing each worker's KeyboardInterrupt traceback. A Ctrl-C during the start
-    # is delivered once the mask is restored.
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    # Started with SIGINT deferred: its IO-loop thread, and every thread and worker process it
+    # starts (even a restarted one), inherit the blocked mask, so a Ctrl-C at the terminal (sent
+    # to the whole process group) reaches this process only, which closes the cluster, instead
+    # of printing each worker's KeyboardInterrupt traceback. multiprocessing's resource tracker
+    # is started first: starting it unblocks SIGINT in the thread that does (the IO loop's).
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
     cluster = None
     try:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0" if dashboard else None,
-                               silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"})
-    finally:
-        try:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        except BaseException:
-            if cluster is not None:
-                cluster.close()
-            raise
+        with _sigint_deferred():
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1",
+                                   dashboard_address="127.0.0.1:0" if dashboard else None,
+                                   silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"})
+    except BaseException:
+        if cluster is not None:  # Ctrl-C during the start
+            cluster.close()
+        raise
     return cluster
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """SIGINT blocked in this thread (and the threads and processes it starts) inside the block;
+    a Ctrl-C meanwhile is raised as KeyboardInterrupt on leaving it. Dask's client calls are
+    not safe against KeyboardInterrupt while they start (its ``sync`` logs a NameError)."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _dashboard(client: Any) -> str:
@@ -113,9 +127,14 @@ def _connect(scheduler: str | None, workers: int | None, dashboard: bool) -> tup
         except (OSError, TimeoutError) as exc:
             raise ConnectionError(f"can't reach the Dask scheduler at {scheduler}: {exc}") from None
     cluster = local_cluster(workers or os.cpu_count() or 1, dashboard)
+    client = None
     try:
-        return Client(cluster), cluster
+        with _sigint_deferred():
+            client = Client(cluster)
+        return client, cluster
     except BaseException:
+        if client is not None:
+            client.close()
         cluster.close()
         raise
 
@@ -227,7 +246,8 @@ def _compute(spec: SweepSpec, writer: SW.SweepWriter, pending: list[int], kept: 
     try:
         for fut in as_completed(futures):
             c = futures[fut]
-            res = fut.result()
+            with _sigint_deferred():  # Ctrl-C lands in as_completed's plain wait, not in sync
+                res = fut.result()
             writer.write_chunk(c, res)
             sim_s += float(res["simulated_s"])
             sl = writer.chunk_slice(c)
