@@ -107,9 +107,10 @@ def test_cli_bad_spec_exit_2_no_traceback_no_archive(tmp_path, capsys):
 
 def test_example_spec_parses():
     spec = load_spec(ROOT / "data" / "sweeps" / "example.toml")
-    assert spec.n_variants == 12 * 3 * 3 and spec.chunk == 12
+    assert spec.n_variants == 10 * 3 * 3 and spec.chunk == 12
     d = spec.design()
-    np.testing.assert_allclose(np.unique(d["k3_n_per_m"]), [1e8, 1e9, 1e10])
+    np.testing.assert_allclose(np.unique(d["k3_n_per_m"]), [2e8, 2e8 * 10 ** 0.5, 2e9])
+    np.testing.assert_allclose(np.unique(d["preload_n"]), np.arange(3.0, 12.5, 1.0))
     assert spec.fixed["frequency_hz"] == 2500.0 and spec.base_motor == load_motor("paper").to_dict()
 
 
