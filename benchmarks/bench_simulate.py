@@ -14,8 +14,9 @@ Measured in the same run:
 5. multi-motor batches (the fit's global search): 64 motors (k3 log-spaced 1e8..1e11 N/m, mu
    0.1..0.6) x 36 preloads, 80 cycles at 2.5 kHz, one ``advance_many`` call against 64
    ``advance`` calls (results identical, checked), the same with 3 preloads per motor (where a
-   single-motor batch is below ``PARALLEL_MIN_BATCH`` and runs serially), and the big batch at
-   ``step_factor=1.0``.
+   single-motor batch is below ``PARALLEL_MIN_BATCH`` and runs serially), the big batch at
+   ``step_factor=1.0``, and the fit's use: ``VelocityGroups.velocities_many`` over a 36-point
+   table against ``velocities`` per motor.
 
 Goals: >= 100x faster than solve_ivp with < 0.5 % velocity difference; curve < 1 s.
 """
@@ -235,11 +236,55 @@ def multi_motor(n_motors: int = 64, n_preloads: int = 36, cycles: int = 80,
               f"{wall['single'] / wall['many']:.2f}x (CPU time of all threads {cpu['many']:.2f}"
               f" s / {cpu['single']:.2f} s); results {'identical' if same else 'DIFFER'}")
         if n_pre == n_preloads:
+            c = time.process_time()
             t_coarse = _best_of(lambda: many(1.0), repeats)
+            cpu_coarse = (time.process_time() - c) / repeats
             res[f"{key}_step_factor_1_s"] = t_coarse
             print(f"  {n_motors} x {n_pre} preloads at step_factor 1.0: {t_coarse:.3f} s "
-                  f"({t_many / t_coarse:.2f}x faster than 0.3)")
+                  f"({wall['many'] / t_coarse:.2f}x faster than 0.3; CPU time "
+                  f"{cpu_coarse:.2f} s a call)")
+    res.update(_fit_groups(motors, repeats))
     return res
+
+
+def _fit_groups(motors: list, repeats: int) -> dict[str, float]:
+    """The fit's use: a 36-point velocity table in 6 drive groups (2.5 / 3 kHz, forward and
+    reverse, two Vpp), 30 + 10 cycles per evaluation; ``velocities_many`` for all motors
+    against ``velocities`` per motor."""
+    import pandas as pd
+
+    from labrig.fit.model import SimSettings, VelocityGroups
+    keys = [(2500.0, 100.0, 1), (2500.0, 100.0, -1), (2500.0, 80.0, 1), (3000.0, 100.0, 1),
+            (3000.0, 100.0, -1), (3000.0, 80.0, 1)]
+    pre = np.linspace(1.0, 10.0, 6)
+    table = pd.DataFrame([dict(frequency_hz=f, vpp_v=v, offset_v=v / 2, direction=d,
+                               window_cycles=10, preload_n=p, load_n=0.0, velocity_m_s=0.008 * d)
+                          for f, v, d in keys for p in pre])
+    groups = VelocityGroups(table)
+    settings = SimSettings(tuple(30 for _ in range(len(groups))), None, 400)
+    box: dict[str, list] = {}
+
+    def many() -> None:
+        box["many"] = groups.velocities_many(motors, settings)
+
+    def one_by_one() -> None:
+        box["single"] = [groups.velocities(p, settings)[0] for p in motors]
+    many()
+    wall = {"many": math.inf, "single": math.inf}
+    cpu = dict(wall)
+    for _ in range(repeats):
+        for name, fun in (("many", many), ("single", one_by_one)):
+            c = time.process_time()
+            wall[name] = min(wall[name], _best_of(fun, 1))
+            cpu[name] = min(cpu[name], time.process_time() - c)
+    same = all(np.array_equal(a, b) for a, b in zip(box["many"], box["single"]))
+    print(f"  fit table (36 points, 6 drive groups, 30 + 10 cycles), {len(motors)} motors: "
+          f"velocities_many {wall['many']:.3f} s ({len(groups)} batched runs), velocities per "
+          f"motor {wall['single']:.3f} s ({len(groups) * len(motors)} runs): "
+          f"{wall['single'] / wall['many']:.2f}x (CPU time {cpu['many']:.2f} s / "
+          f"{cpu['single']:.2f} s); results {'identical' if same else 'DIFFER'}")
+    return {"fit_groups_many_s": wall["many"], "fit_groups_single_s": wall["single"],
+            "fit_groups_ratio": wall["single"] / wall["many"]}
 
 
 if __name__ == "__main__":
