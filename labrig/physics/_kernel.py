@@ -1,9 +1,17 @@
 """Compiled fixed-step kernel of the time-domain motor model (see :mod:`labrig.physics.simulate`).
 
-One call integrates ``n_steps`` steps of size ``dt`` for every trajectory of a batch (a serial
-loop over the batch for small batches, numba ``prange`` threads from ``PARALLEL_MIN_BATCH`` on;
-the trajectories share every parameter but the preload and the load, and each trajectory's
-result depends on its own inputs only). State arrays are updated in place. All quantities SI.
+One call integrates every trajectory of a batch (a serial loop over the batch for small
+batches, numba ``prange`` threads from ``PARALLEL_MIN_BATCH`` on). The trajectories share the
+drive frequency and the start time only: each has its own motor (a row of the parameter table
+``params[b, P_*]``), preload, load, step ``dt[b]``, step count ``n_steps[b]`` and impact
+sub-stepping ``n_sub[b]``, ``hold[b]``; its result depends on its own inputs only, never on
+the rest of the batch or its order. State arrays are updated in place. All quantities SI.
+
+Adding a motor parameter: append a column constant (``P_NEW = 19``) and raise ``N_PARAMS`` by
+one, read ``par[b, P_NEW]`` into a local at the top of :func:`_trajectory` and use it, and fill
+the column in ``simulate._kernel_row`` (the one place that builds a row from a ``MotorParams``
+and a drive); no signature changes. Editing this file invalidates the numba cache (keyed on its
+modification time), so the next call recompiles.
 
 Per step (time ``t_i -> t_i + dt``):
 
@@ -39,10 +47,33 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 #: re-seed the incremental sine/cosine recurrence from the exact angle every this many steps
 _RESEED = 2048
+
+# columns of the per-trajectory parameter table ``params[b, P_*]`` of :func:`integrate` (SI)
+P_X_AMP = 0  # tip lateral amplitude x_P (m)
+P_PHI_X = 1  # its phase (rad)
+P_F_AMP = 2  # lumped longitudinal force amplitude F (N)
+P_PHI_F = 3  # its phase (rad)
+P_M1 = 4  # drive-foot mass m1 (kg)
+P_M2 = 5  # counterweight mass m2 (kg)
+P_K1 = 6  # stack + flexure stiffness k1 (N/m)
+P_K2 = 7  # counterweight mounting k2 (N/m)
+P_K3 = 8  # normal contact stiffness k3 (N/m)
+P_C11 = 9  # damping matrix C, contact excluded (N s/m)
+P_C12 = 10
+P_C21 = 11
+P_C22 = 12
+P_C3 = 13  # normal contact damping c3 (N s/m)
+P_MU = 14  # Coulomb friction coefficient mu
+P_EPS = 15  # viscous slip coefficient eps_c (N s/m)
+P_CX = 16  # tangential contact compliance c_x (m/N, 0 = rigid)
+P_MOVER_MASS = 17  # mover mass M (kg)
+P_F_RAIL = 18  # rail Coulomb friction (N)
+#: number of columns of the parameter table
+N_PARAMS = 19
 
 
 @njit(cache=True)
@@ -122,14 +153,38 @@ def _step_constants(h, mover_mass, cx, eps, f_rail
 
 
 @njit(cache=True)
-def _trajectory(b, n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-                m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-                mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-                preload, load,
+def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
                 y1, y2, v1, v2, ft, xm, vm, timer,
                 stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
                 acc_fc, acc_contact):
     """Advance trajectory ``b`` of the batch (see :func:`integrate`)."""
+    n_steps = steps[b]
+    if n_steps == 0:  # nothing to do (and dt may be 0)
+        acc_fc[b] = 0.0
+        acc_contact[b] = 0.0
+        return
+    dt = dts[b]
+    n_sub = subs[b]
+    hold = holds[b]
+    x_amp = par[b, P_X_AMP]
+    phi_x = par[b, P_PHI_X]
+    f_amp = par[b, P_F_AMP]
+    phi_f = par[b, P_PHI_F]
+    m1 = par[b, P_M1]
+    m2 = par[b, P_M2]
+    k1 = par[b, P_K1]
+    k2 = par[b, P_K2]
+    k3 = par[b, P_K3]
+    c11 = par[b, P_C11]
+    c12 = par[b, P_C12]
+    c21 = par[b, P_C21]
+    c22 = par[b, P_C22]
+    c3 = par[b, P_C3]
+    mu = par[b, P_MU]
+    eps = par[b, P_EPS]
+    cx = par[b, P_CX]
+    mover_mass = par[b, P_MOVER_MASS]
+    f_rail = par[b, P_F_RAIL]
     wdt = omega * dt
     cd = math.cos(wdt)
     sd = math.sin(wdt)
@@ -249,36 +304,24 @@ def _trajectory(b, n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
 
 
 @njit(cache=True, parallel=True)
-def _integrate_parallel(n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-                        m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-                        mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-                        preload, load,
+def _integrate_parallel(theta0, omega, dts, steps, subs, holds, par, preload, load,
                         y1, y2, v1, v2, ft, xm, vm, timer,
                         stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
-                        acc_fc, acc_contact):
-    for b in prange(preload.shape[0]):
-        _trajectory(b, n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-                    m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-                    mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-                    preload, load,
+                        acc_fc, acc_contact, order):
+    for j in prange(order.shape[0]):
+        _trajectory(order[j], theta0, omega, dts, steps, subs, holds, par, preload, load,
                     y1, y2, v1, v2, ft, xm, vm, timer,
                     stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
                     acc_fc, acc_contact)
 
 
 @njit(cache=True)
-def _integrate_serial(n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-                      m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-                      mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-                      preload, load,
+def _integrate_serial(theta0, omega, dts, steps, subs, holds, par, preload, load,
                       y1, y2, v1, v2, ft, xm, vm, timer,
                       stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
                       acc_fc, acc_contact):
     for b in range(preload.shape[0]):
-        _trajectory(b, n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-                    m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-                    mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-                    preload, load,
+        _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
                     y1, y2, v1, v2, ft, xm, vm, timer,
                     stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
                     acc_fc, acc_contact)
@@ -288,33 +331,62 @@ def _integrate_serial(n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
 PARALLEL_MIN_BATCH = 4
 
 
-def integrate(n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-              m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-              mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-              preload, load,
+def interleaved_order(cost: np.ndarray, n_threads: int) -> np.ndarray:
+    """Order in which :func:`_integrate_parallel` visits the trajectories: ``prange`` hands each
+    of ``n_threads`` threads one contiguous chunk of the iteration space, so the trajectories
+    are sorted by ``cost`` (descending) and dealt out in a snake (0, 1, .., n-1, n-1, .., 0)
+    over the chunks; every chunk then gets about the same total cost. Results do not depend
+    on the order."""
+    batch = cost.shape[0]
+    if n_threads <= 1 or batch <= n_threads:
+        return np.arange(batch, dtype=np.int64)
+    ranked = np.argsort(-cost, kind="stable")
+    rounds = -(-batch // n_threads)
+    lane = np.arange(rounds * n_threads) % (2 * n_threads)
+    lane = np.where(lane < n_threads, lane, 2 * n_threads - 1 - lane)[:batch]
+    # chunk c holds the ranks dealt to lane c, in rank order
+    return ranked[np.argsort(lane, kind="stable")].astype(np.int64)
+
+
+def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
               y1, y2, v1, v2, ft, xm, vm, timer,
               stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
               acc_fc, acc_contact) -> None:
-    """Advance every trajectory ``n_steps`` steps of ``dt`` seconds (state arrays in place).
+    """Advance trajectory ``b`` by ``n_steps[b]`` steps of ``dt[b]`` seconds, for every ``b``
+    of the batch (state arrays in place).
 
-    ``theta0 = omega * t0`` (rad) is the drive angle at the start; the tip lateral position is
-    ``x_amp sin(theta + phi_x)`` and the longitudinal force ``f_amp sin(theta + phi_f)``.
-    ``n_sub`` (>= 1) sub-steps resolve a step with a contact change and the ``hold`` steps after
-    one; ``timer`` (int64, batch) counts those steps down. When ``stride > 0`` the state after
-    every ``stride``-th step goes to the ``rec_*`` arrays (shape ``(batch, n_steps // stride)``).
+    ``theta0 = omega * t0`` (rad) is the drive angle at the start (shared: one drive, one start
+    time); trajectory ``b``'s tip lateral position is ``x_amp sin(theta + phi_x)`` and its
+    longitudinal force ``f_amp sin(theta + phi_f)`` (``params[b, P_X_AMP]``, ...).
+    ``params`` (float, ``(batch, N_PARAMS)``) holds each trajectory's motor, one column per
+    ``P_*`` constant; ``dt`` (float), ``n_steps``, ``n_sub`` (>= 1) and ``hold`` (int64) have
+    shape (batch,). ``n_sub[b]`` sub-steps resolve a step with a contact change and the
+    ``hold[b]`` steps after one; ``timer`` (int64, batch) counts those steps down. When
+    ``stride > 0`` (every ``n_steps[b]`` equal, else ``ValueError``) the state after every
+    ``stride``-th step goes to the ``rec_*`` arrays (shape ``(batch, n_steps // stride)``).
     ``acc_fc`` / ``acc_contact`` (float, batch) receive the sum over steps of the normal force
     (N) and of the fraction of each step in contact. Trajectories run in parallel threads
-    (numba ``prange``) when the batch has at least ``PARALLEL_MIN_BATCH`` of them.
+    (numba ``prange``, in :func:`interleaved_order` of their step counts) when the batch has
+    at least ``PARALLEL_MIN_BATCH`` of them.
     """
-    fun = _integrate_parallel if preload.shape[0] >= PARALLEL_MIN_BATCH else _integrate_serial
-    fun(n_steps, dt, theta0, omega, x_amp, phi_x, f_amp, phi_f,
-        m1, m2, k1, k2, k3, c11, c12, c21, c22, c3,
-        mu, eps, cx, mover_mass, f_rail, n_sub, hold,
-        preload, load,
-        y1, y2, v1, v2, ft, xm, vm, timer,
-        stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
-        acc_fc, acc_contact)
-
+    batch = preload.shape[0]
+    if params.shape != (batch, N_PARAMS):
+        raise ValueError(f"params has shape {params.shape}, expected ({batch}, {N_PARAMS})")
+    for name, a in (("dt", dt), ("n_steps", n_steps), ("n_sub", n_sub), ("hold", hold),
+                    ("load", load), ("timer", timer)):
+        if a.shape != (batch,):
+            raise ValueError(f"{name} has shape {a.shape}, the batch has {batch}")
+    if stride > 0 and batch and np.any(n_steps != n_steps[0]):
+        raise ValueError("recording (stride > 0) needs the same n_steps for every trajectory")
+    args = (theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
+            y1, y2, v1, v2, ft, xm, vm, timer,
+            stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
+            acc_fc, acc_contact)
+    if batch >= PARALLEL_MIN_BATCH:
+        cost = n_steps.astype(np.float64)
+        _integrate_parallel(*args, interleaved_order(cost, get_num_threads()))
+    else:
+        _integrate_serial(*args)
 
 def empty_records(batch: int, n_rec: int) -> tuple[np.ndarray, ...]:
     """Six ``(batch, n_rec)`` float arrays for :func:`integrate`'s ``rec_*`` arguments."""

@@ -68,7 +68,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -79,7 +79,7 @@ from labrig.physics.params import MotorParams
 
 __all__ = [
     "SimState", "Trace", "SteadyState", "time_step_s", "steps_per_cycle_for", "initial_state",
-    "advance", "steady_state", "speed_vs_preload", "thrust_velocity_curve",
+    "advance", "steady_state", "initial_state_many", "advance_many", "STEP_FACTOR", "speed_vs_preload", "thrust_velocity_curve",
     "closed_form_velocity_m_s", "auto_settle_cycles", "impact_substeps", "is_stationary",
 ]
 
@@ -98,6 +98,8 @@ IMPACT_STEPS_PER_CONTACT_PERIOD = 400
 HOLD_CONTACT_PERIODS = 1.0
 #: settling time in mover time constants (e^-6 = 0.25 % of the initial velocity error remains)
 SETTLE_TIME_CONSTANTS = 6.0
+#: default accuracy factor of the step bound ``step_factor / w_max`` (:func:`time_step_s`)
+STEP_FACTOR = 0.3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -212,20 +214,28 @@ class SteadyState:
 # ----------------------------------------------------------------------------------------------
 # step size, parameters for the kernel
 # ----------------------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=256)
-def _stability_step_s(p: MotorParams) -> float:
-    """Largest stable-and-accurate step (s): ``0.3 / w_max`` and ``0.3 m_i / c_ii``. Cached per
-    (frozen, hashable) parameter set: the simulated world calls :func:`advance` thousands of
-    times with the same motor."""
+@functools.lru_cache(maxsize=1024)
+def _stability_step_s(p: MotorParams, step_factor: float = STEP_FACTOR) -> float:
+    """Largest stable-and-accurate step (s): ``step_factor / w_max`` and ``step_factor m_i /
+    c_ii``. Cached per (frozen, hashable) parameter set: the simulated world calls
+    :func:`advance` thousands of times with the same motor, the fit's search many motors."""
     w_max = 2.0 * math.pi * float(np.max(longitudinal.modes(p)[0]))
     c = longitudinal.damping_matrix(p, include_contact=False)
-    bounds = [0.3 / w_max]
+    bounds = [step_factor / w_max]
     c11 = c[0, 0] + p.contact_damping_n_s_per_m
     if c11 > 0:
-        bounds.append(0.3 * p.m1_kg / c11)
+        bounds.append(step_factor * p.m1_kg / c11)
     if c[1, 1] > 0:
-        bounds.append(0.3 * p.m2_kg / c[1, 1])
+        bounds.append(step_factor * p.m2_kg / c[1, 1])
     return min(bounds)
+
+
+def _check_step_factor(step_factor: float) -> float:
+    sf = float(step_factor)
+    if not (math.isfinite(sf) and 0.0 < sf < 2.0):
+        raise ValueError(f"step_factor = {step_factor!r} is outside the allowed range (0, 2) "
+                         "(velocity Verlet is stable below w dt = 2)")
+    return sf
 
 
 def _check_spc(steps_per_cycle: int) -> int:
@@ -236,32 +246,53 @@ def _check_spc(steps_per_cycle: int) -> int:
     return spc
 
 
-def time_step_s(params: MotorParams, drive: StackDrive, steps_per_cycle: int = 400) -> float:
-    """Largest step (s) :func:`advance` uses: ``min(1 / (steps_per_cycle f), 0.3 / w_max, ...)``."""
+def time_step_s(params: MotorParams, drive: StackDrive, steps_per_cycle: int = 400, *,
+                step_factor: float = STEP_FACTOR) -> float:
+    """Largest step (s) :func:`advance` uses: ``min(1 / (steps_per_cycle f), step_factor /
+    w_max, step_factor m_i / c_ii)``."""
     spc = _check_spc(steps_per_cycle)
-    return min(1.0 / (spc * drive.frequency_hz), _stability_step_s(params))
+    sf = _check_step_factor(step_factor)
+    return min(1.0 / (spc * drive.frequency_hz), _stability_step_s(params, sf))
 
 
-def steps_per_cycle_for(params: MotorParams, drive: StackDrive, steps_per_cycle: int = 400) -> int:
-    """Whole number of steps per drive cycle: ``steps_per_cycle`` or more if stability needs it."""
+def steps_per_cycle_for(params: MotorParams, drive: StackDrive, steps_per_cycle: int = 400, *,
+                        step_factor: float = STEP_FACTOR) -> int:
+    """Whole number of steps per drive cycle: ``steps_per_cycle`` or more if stability needs it
+    (the bound of :func:`time_step_s`)."""
     spc = _check_spc(steps_per_cycle)
+    sf = _check_step_factor(step_factor)
     period = 1.0 / drive.frequency_hz
-    return max(spc, int(math.ceil(period / _stability_step_s(params) - 1e-9)))
+    return max(spc, int(math.ceil(period / _stability_step_s(params, sf) - 1e-9)))
 
 
-@functools.lru_cache(maxsize=256)
-def _kernel_params(p: MotorParams, drive: StackDrive) -> tuple:
-    """Scalar kernel arguments after ``(n_steps, dt, theta0)`` (cached like
-    :func:`_stability_step_s`)."""
+@functools.lru_cache(maxsize=1024)
+def _kernel_row(p: MotorParams, drive: StackDrive) -> np.ndarray:
+    """The motor's row of the kernel's parameter table (``_kernel.P_*`` columns, read-only;
+    cached like :func:`_stability_step_s`)."""
     tm = tip_motion(p, drive)
     c = longitudinal.damping_matrix(p, include_contact=False)
     kx = p.tangential_stiffness_n_per_m
-    cx = 0.0 if math.isinf(kx) else 1.0 / kx
-    return (drive.omega_rad_s, tm.lateral_amplitude_m, tm.lateral_phase_rad, tm.force_amplitude_n,
-            tm.force_phase_rad, p.m1_kg, p.m2_kg, p.k1_n_per_m, p.k2_n_per_m, p.k3_n_per_m,
-            float(c[0, 0]), float(c[0, 1]), float(c[1, 0]), float(c[1, 1]),
-            p.contact_damping_n_s_per_m, p.mu, p.viscous_n_s_per_m, cx, p.mover_mass_kg,
-            p.rail_friction_n)
+    K = _kernel
+    row = np.empty(K.N_PARAMS)
+    row[K.P_X_AMP] = tm.lateral_amplitude_m
+    row[K.P_PHI_X] = tm.lateral_phase_rad
+    row[K.P_F_AMP] = tm.force_amplitude_n
+    row[K.P_PHI_F] = tm.force_phase_rad
+    row[K.P_M1] = p.m1_kg
+    row[K.P_M2] = p.m2_kg
+    row[K.P_K1] = p.k1_n_per_m
+    row[K.P_K2] = p.k2_n_per_m
+    row[K.P_K3] = p.k3_n_per_m
+    row[K.P_C11], row[K.P_C12] = float(c[0, 0]), float(c[0, 1])
+    row[K.P_C21], row[K.P_C22] = float(c[1, 0]), float(c[1, 1])
+    row[K.P_C3] = p.contact_damping_n_s_per_m
+    row[K.P_MU] = p.mu
+    row[K.P_EPS] = p.viscous_n_s_per_m
+    row[K.P_CX] = 0.0 if math.isinf(kx) else 1.0 / kx
+    row[K.P_MOVER_MASS] = p.mover_mass_kg
+    row[K.P_F_RAIL] = p.rail_friction_n
+    row.setflags(write=False)
+    return row
 
 
 @functools.lru_cache(maxsize=256)
@@ -311,20 +342,55 @@ def _check_preload(preload: np.ndarray) -> None:
         raise ValueError("preload_n must be in [0, inf) N")
 
 
-def _run(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray], t0: float,
-         n_steps: int, dt: float, preload: np.ndarray, load: np.ndarray, stride: int):
+@dataclass(frozen=True)
+class _Steps:
+    """Per-trajectory kernel inputs of one segment: step ``dt`` (s), ``n_steps``, impact
+    ``n_sub`` / ``hold`` and the parameter table (batch, ``_kernel.N_PARAMS``)."""
+
+    dt: np.ndarray
+    n_steps: np.ndarray
+    n_sub: np.ndarray
+    hold: np.ndarray
+    table: np.ndarray
+
+
+def _steps_of(motors: list[MotorParams], index: np.ndarray, drive: StackDrive,
+              per_motor) -> _Steps:
+    """:class:`_Steps` of a batch whose trajectory ``b`` runs ``motors[index[b]]``;
+    ``per_motor(p)`` gives a motor's ``(n_steps, dt)``."""
+    m = len(motors)
+    dt, n = np.empty(m), np.empty(m, dtype=np.int64)
+    n_sub, hold = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
+    rows = np.empty((m, _kernel.N_PARAMS))
+    for j, p in enumerate(motors):
+        n[j], dt[j] = per_motor(p)
+        n_sub[j], hold[j] = impact_substeps(p, float(dt[j]))
+        rows[j] = _kernel_row(p, drive)
+    return _Steps(dt[index], n[index], n_sub[index], hold[index], rows[index])
+
+
+def _run_steps(drive: StackDrive, arrays: list[np.ndarray], t0: float, steps: _Steps,
+               preload: np.ndarray, load: np.ndarray, stride: int):
     """Call the kernel on ``arrays`` (the seven state arrays and the int64 impact timer, in
     place); returns (records or None, sum of F_c, contact steps)."""
     batch = preload.shape[0]
-    n_rec = n_steps // stride if stride > 0 else 0
+    n_rec = int(steps.n_steps[0]) // stride if stride > 0 and batch else 0
     recs = _kernel.empty_records(batch, n_rec)
     acc_fc = np.zeros(batch)
     acc_n = np.zeros(batch)
-    n_sub, hold = impact_substeps(params, dt)
-    args: list[Any] = [int(n_steps), float(dt), _theta(drive, t0), *_kernel_params(params, drive),
-                       n_sub, hold, preload, load, *arrays, int(stride), *recs, acc_fc, acc_n]
+    args: list[Any] = [_theta(drive, t0), drive.omega_rad_s, steps.dt, steps.n_steps,
+                       steps.n_sub, steps.hold, steps.table, preload, load, *arrays, int(stride),
+                       *recs, acc_fc, acc_n]
     _kernel.integrate(*args)
     return (recs if stride > 0 else None), acc_fc, acc_n
+
+
+def _run(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray], t0: float,
+         n_steps: int, dt: float, preload: np.ndarray, load: np.ndarray, stride: int):
+    """:func:`_run_steps` with one motor, ``n_steps`` steps of ``dt`` seconds for the batch."""
+    steps = _steps_of([params], np.zeros(preload.shape[0], dtype=np.int64), drive,
+                      lambda p: (int(n_steps), float(dt)))
+    return _run_steps(drive, arrays, t0, steps, preload, load, stride)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -448,15 +514,87 @@ def initial_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0,
                     np.zeros(batch), np.asarray(vm, dtype=float) * full)
 
 
+def initial_state_many(params_list: Sequence[MotorParams], drive: StackDrive, preload_n,
+                       load_n=0.0, mover_velocity_m_s=None, *, t_s: float = 0.0) -> SimState:
+    """Start state of a batch in which trajectory ``i`` runs the motor ``params_list[i]``
+    (the batch is ``len(params_list)``; ``preload_n``, ``load_n`` (N) and
+    ``mover_velocity_m_s`` (m/s) broadcast to it). Row ``i`` equals row 0 of
+    ``initial_state(params_list[i], drive, preload_n[i], load_n[i], ...)`` exactly."""
+    motors, index = _motor_index(params_list)
+    batch = index.shape[0]
+    pre = _batch_array("preload_n", preload_n, batch)
+    lo = _batch_array("load_n", load_n, batch)
+    vm = (None if mover_velocity_m_s is None
+          else _batch_array("mover_velocity_m_s", mover_velocity_m_s, batch))
+    _check_preload(pre)
+    out = [np.empty(batch) for _ in range(7)]
+    for j, p in enumerate(motors):
+        rows = np.flatnonzero(index == j)
+        st = initial_state(p, drive, pre[rows], lo[rows], None if vm is None else vm[rows],
+                           t_s=t_s)
+        for o, a in zip(out, st.arrays()):
+            o[rows] = a
+    return SimState(float(t_s), *out)
+
+
 def advance(params: MotorParams, drive: StackDrive, state: SimState, duration_s: float, *,
-            preload_n, load_n=0.0, record_stride: int = 0, steps_per_cycle: int = 400
-            ) -> tuple[SimState, Trace | None]:
+            preload_n, load_n=0.0, record_stride: int = 0, steps_per_cycle: int = 400,
+            step_factor: float = STEP_FACTOR) -> tuple[SimState, Trace | None]:
     """Integrate ``duration_s`` seconds with a constant drive (amplitudes 0 = drive off) from
     ``state``; returns the new state (``state`` is not changed) and, if ``record_stride > 0``,
     a :class:`Trace` sampled every ``record_stride`` steps. Resumable segment by segment: the
     drive phase refers to the absolute time ``state.t_s``. The step is
-    ``duration_s / ceil(duration_s / time_step_s(params, drive, steps_per_cycle))``.
+    ``duration_s / ceil(duration_s / time_step_s(params, drive, steps_per_cycle,
+    step_factor=step_factor))``.
     """
+    return _advance([params], np.zeros(state.batch, dtype=np.int64), drive, state, duration_s,
+                    preload_n, load_n, record_stride, steps_per_cycle, step_factor)
+
+
+def advance_many(params_list: Sequence[MotorParams], drive: StackDrive, state: SimState,
+                 duration_s: float, *, preload_n, load_n=0.0, record_stride: int = 0,
+                 steps_per_cycle: int = 400, step_factor: float = STEP_FACTOR
+                 ) -> tuple[SimState, Trace | None]:
+    """:func:`advance` for a batch in which trajectory ``i`` runs the motor ``params_list[i]``
+    (``len(params_list) == state.batch``), all under one drive, in one kernel call. Each motor
+    gets its own step, ``duration_s / ceil(duration_s / time_step_s(params_list[i], ...))``,
+    and impact sub-steps, so trajectory ``i`` equals trajectory 0 of ``advance(params_list[i],
+    ...)`` on its own inputs bit for bit, whatever the rest of the batch and its order. With
+    ``record_stride > 0`` every motor must have the same step count (same step; else
+    ``ValueError``): the trace has one time axis."""
+    motors, index = _motor_index(params_list, state.batch)
+    return _advance(motors, index, drive, state, duration_s, preload_n, load_n, record_stride,
+                    steps_per_cycle, step_factor)
+
+
+def _motor_index(params_list: Sequence[MotorParams], batch: int | None = None
+                 ) -> tuple[list[MotorParams], np.ndarray]:
+    """Distinct motors of ``params_list`` (by identity) and each trajectory's index into them."""
+    if isinstance(params_list, MotorParams):
+        raise ValueError("params_list must be a sequence of MotorParams (one per trajectory), "
+                         "got a single MotorParams")
+    seq = list(params_list)
+    if batch is not None and len(seq) != batch:
+        raise ValueError(f"params_list has {len(seq)} motors, the batch has {batch}")
+    seen: dict[int, int] = {}
+    motors: list[MotorParams] = []
+    index = np.empty(len(seq), dtype=np.int64)
+    for i, p in enumerate(seq):
+        if not isinstance(p, MotorParams):
+            raise ValueError(f"params_list[{i}] must be a MotorParams, got {type(p).__name__}")
+        j = seen.get(id(p))
+        if j is None:
+            j = seen[id(p)] = len(motors)
+            motors.append(p)
+        index[i] = j
+    return motors, index
+
+
+def _advance(motors: list[MotorParams], index: np.ndarray, drive: StackDrive, state: SimState,
+             duration_s: float, preload_n, load_n, record_stride: int, steps_per_cycle: int,
+             step_factor: float) -> tuple[SimState, Trace | None]:
+    """:func:`advance_many` on distinct ``motors``, trajectory ``b`` running
+    ``motors[index[b]]``."""
     if not (math.isfinite(duration_s) and duration_s >= 0):
         raise ValueError(f"duration_s = {duration_s!r} is outside the allowed range [0, inf) s")
     stride = int(record_stride)
@@ -467,20 +605,33 @@ def advance(params: MotorParams, drive: StackDrive, state: SimState, duration_s:
     pre = _batch_array("preload_n", preload_n, batch)
     lo = _batch_array("load_n", load_n, batch)
     _check_preload(pre)
-    dt_max = time_step_s(params, drive, steps_per_cycle)
-    n_steps = int(math.ceil(duration_s / dt_max - 1e-9)) if duration_s > 0 else 0
-    dt = duration_s / n_steps if n_steps else 0.0
+    spc = _check_spc(steps_per_cycle)
+    sf = _check_step_factor(step_factor)
+
+    def per_motor(p: MotorParams) -> tuple[int, float]:
+        dt_max = time_step_s(p, drive, spc, step_factor=sf)
+        n = int(math.ceil(duration_s / dt_max - 1e-9)) if duration_s > 0 else 0
+        return n, (duration_s / n if n else 0.0)
+
+    steps = _steps_of(motors, index, drive, per_motor)
+    if stride and batch and np.any(steps.n_steps != steps.n_steps[0]):
+        raise ValueError(f"record_stride = {record_stride!r} needs the same step for every "
+                         f"trajectory; the motors need {sorted(set(steps.n_steps.tolist()))} "
+                         "steps")
     arrays = state.arrays() + [state.timer()]
     recs = None
-    if n_steps:
-        recs, _, _ = _run(params, drive, arrays, state.t_s, n_steps, dt, pre, lo, stride)
+    if batch and steps.n_steps.any():
+        recs, _, _ = _run_steps(drive, arrays, state.t_s, steps, pre, lo, stride)
     new = SimState(state.t_s + duration_s, *arrays)
     if stride == 0:
         return new, None
+    n_steps = int(steps.n_steps[0]) if batch else 0
+    dt = float(steps.dt[0]) if batch else 0.0
     n_rec = n_steps // stride
     t = state.t_s + dt * stride * np.arange(1, n_rec + 1)
-    tm = tip_motion(params, drive)
-    tip_x = np.broadcast_to(tm.lateral_position_m(t), (batch, n_rec)).copy()
+    tip_x = np.empty((batch, n_rec))
+    for j, p in enumerate(motors):
+        tip_x[index == j] = tip_motion(p, drive).lateral_position_m(t)
     if recs is None:
         recs = _kernel.empty_records(batch, 0)
     rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm = recs
@@ -524,8 +675,8 @@ def is_stationary(means_m_s: np.ndarray, errors_m_s: np.ndarray, tolerance_m_s: 
 def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, *,
                  settle_cycles: int | None = None, measure_cycles: int = 200,
                  steps_per_cycle: int = 400, window_cycles: int = WINDOW_CYCLES,
-                 tolerance: float = SETTLE_TOLERANCE, max_settle_cycles: int = SETTLE_MAX_CYCLES
-                 ) -> SteadyState:
+                 tolerance: float = SETTLE_TOLERANCE, max_settle_cycles: int = SETTLE_MAX_CYCLES,
+                 step_factor: float = STEP_FACTOR) -> SteadyState:
     """Steady state of a batch (preloads and loads broadcast): start at :func:`initial_state`,
     settle, then measure over ``measure_cycles`` whole cycles with a whole number of steps per
     cycle (:func:`steps_per_cycle_for`).
@@ -534,7 +685,8 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
     trajectory is settled on its own by a stationarity test (:func:`is_stationary`) on its
     own ``window_cycles``-cycle window means, with the tolerance ``tolerance * max(|v|,
     w x_P / 100)`` on the drift still to come, up to ``max_settle_cycles``. Each trajectory's
-    result depends on its own inputs only, never on the rest of the batch."""
+    result depends on its own inputs only, never on the rest of the batch. ``step_factor``: the
+    accuracy factor of the step bound (:func:`time_step_s`)."""
     measure = int(measure_cycles)
     if measure < 1 or measure != measure_cycles:
         raise ValueError(f"measure_cycles = {measure_cycles!r} is outside the allowed range "
@@ -549,7 +701,7 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
     batch = state.batch
     pre = _batch_array("preload_n", preload_n, batch)
     lo = _batch_array("load_n", load_n, batch)
-    spc = steps_per_cycle_for(params, drive, steps_per_cycle)
+    spc = steps_per_cycle_for(params, drive, steps_per_cycle, step_factor=step_factor)
     period = 1.0 / drive.frequency_hz
     dt = period / spc
     arrays = state.arrays() + [state.timer()]
