@@ -23,13 +23,15 @@ Models:
   (:func:`steady_velocity_m_s`, the kernel of :mod:`labrig.physics.simulate`) at the measured
   preload and load, one batched run per drive (frequency, Vpp, offset, direction) and
   parameter vector, with fixed settle and measure cycles and the mover started at the measured
-  velocity (so the model is a smooth, deterministic function of the parameters).
+  velocity (so the model is a smooth, deterministic function of the parameters); many
+  parameter vectors share one batched run per drive (:meth:`VelocityGroups.velocities_many`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -41,7 +43,8 @@ from labrig.fit.data import DEFAULT_WINDOW_CYCLES
 from labrig.fit.parameters import DERIVED, PARAMETERS, FitParameter, fit_names
 
 __all__ = ["FIT_NAMES", "DERIVED_NAMES", "UNITS", "Parametrisation",
-           "amplitude_model_m", "contact_force_amplitude_n", "steady_velocity_m_s", "drive_for",
+           "amplitude_model_m", "contact_force_amplitude_n", "steady_velocity_m_s",
+           "steady_velocity_many", "drive_for",
            "VelocityGroups", "SimSettings", "DEFAULT_WINDOW_CYCLES"]
 
 FIT_NAMES = fit_names()
@@ -192,8 +195,8 @@ def contact_force_amplitude_n(p: MotorParams, frequency_hz, vpp_v) -> np.ndarray
 
 
 def steady_velocity_m_s(p: MotorParams, drive: StackDrive, preload_n, load_n, start_m_s, *,
-                        settle_cycles: int, measure_cycles: int, steps_per_cycle: int
-                        ) -> np.ndarray:
+                        settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
+                        step_factor: float = simulate.STEP_FACTOR) -> np.ndarray:
     """Steady mover velocity (m/s) of a batch: the time-domain model
     (:func:`labrig.physics.simulate.initial_state` with the mover at ``start_m_s``, then
     :func:`~labrig.physics.simulate.advance` over ``settle_cycles`` and ``measure_cycles``
@@ -203,16 +206,42 @@ def steady_velocity_m_s(p: MotorParams, drive: StackDrive, preload_n, load_n, st
     mover at the closed-form velocity found by Python root finding per point: that start costs
     ~1.5 ms per point, about 2/3 of a typical batched call. The fit starts each point at its
     measured velocity instead (fixed data, so the model stays a deterministic function of the
-    parameters), which also leaves less to settle."""
+    parameters), which also leaves less to settle. ``step_factor``: accuracy factor of the
+    step bound (:func:`~labrig.physics.simulate.time_step_s`)."""
     period = 1.0 / drive.frequency_hz
     state = simulate.initial_state(p, drive, preload_n, load_n, mover_velocity_m_s=start_m_s)
     if settle_cycles:
         state, _ = simulate.advance(p, drive, state, settle_cycles * period,
                                     preload_n=preload_n, load_n=load_n,
-                                    steps_per_cycle=steps_per_cycle)
+                                    steps_per_cycle=steps_per_cycle, step_factor=step_factor)
     x0 = state.mover_x_m.copy()
     state, _ = simulate.advance(p, drive, state, measure_cycles * period, preload_n=preload_n,
-                                load_n=load_n, steps_per_cycle=steps_per_cycle)
+                                load_n=load_n, steps_per_cycle=steps_per_cycle,
+                                step_factor=step_factor)
+    return (state.mover_x_m - x0) / (measure_cycles * period)
+
+
+def steady_velocity_many(ps: Sequence[MotorParams], drive: StackDrive, preload_n, load_n,
+                         start_m_s, *, settle_cycles: int, measure_cycles: int,
+                         steps_per_cycle: int, step_factor: float = simulate.STEP_FACTOR
+                         ) -> np.ndarray:
+    """:func:`steady_velocity_m_s` (m/s) of a batch in which trajectory ``i`` runs the motor
+    ``ps[i]`` (``preload_n``, ``load_n``, ``start_m_s`` broadcast to ``len(ps)``), one kernel
+    call per segment (:func:`~labrig.physics.simulate.advance_many`: each motor at its own
+    step). Entry ``i`` equals ``steady_velocity_m_s(ps[i], drive, preload_n[i], ...)[0]`` bit
+    for bit."""
+    period = 1.0 / drive.frequency_hz
+    state = simulate.initial_state_many(ps, drive, preload_n, load_n,
+                                        mover_velocity_m_s=start_m_s)
+    if settle_cycles:
+        state, _ = simulate.advance_many(ps, drive, state, settle_cycles * period,
+                                         preload_n=preload_n, load_n=load_n,
+                                         steps_per_cycle=steps_per_cycle,
+                                         step_factor=step_factor)
+    x0 = state.mover_x_m.copy()
+    state, _ = simulate.advance_many(ps, drive, state, measure_cycles * period,
+                                     preload_n=preload_n, load_n=load_n,
+                                     steps_per_cycle=steps_per_cycle, step_factor=step_factor)
     return (state.mover_x_m - x0) / (measure_cycles * period)
 
 
@@ -235,7 +264,8 @@ class VelocityGroups:
 
     ``index[g]`` are the row numbers (in the velocity table) of group ``g``, ``drives[g]`` its
     :class:`StackDrive`, ``windows[g]`` its window (cycles). ``calls`` / ``trajectories`` count
-    the batched runs and trajectories."""
+    the batched runs (one per drive group simulated, whatever the number of variants or
+    motors in it) and the trajectories they ran."""
 
     def __init__(self, velocity: pd.DataFrame):
         self.table = velocity
@@ -279,11 +309,13 @@ class VelocityGroups:
         return tuple(out)
 
     def velocities(self, p: MotorParams, settings: SimSettings, variants=None, rows=None,
-                   measure_cycles: int | None = None) -> list[np.ndarray]:
+                   measure_cycles: int | None = None, step_factor: float = simulate.STEP_FACTOR
+                   ) -> list[np.ndarray]:
         """Model velocities (m/s) over the table for each variant, all variants of a group in
         one batched run. A variant is ``(preload_n, load_n)`` or ``(preload_n, load_n, rows)``
         (arrays over the table; default one variant, the measured values); only its rows (or
-        ``rows``, default all) are simulated, NaN elsewhere."""
+        ``rows``, default all) are simulated, NaN elsewhere. ``step_factor``: accuracy factor
+        of the step bound (:func:`labrig.physics.simulate.time_step_s`)."""
         if variants is None:
             variants = [(self.preload_n, self.load_n)]
         n = len(self.table)
@@ -302,13 +334,47 @@ class VelocityGroups:
                                     settle_cycles=settings.settle_cycles[g],
                                     measure_cycles=(measure_cycles or settings.measure_cycles
                                                     or self.windows[g]),
-                                    steps_per_cycle=settings.steps_per_cycle)
+                                    steps_per_cycle=settings.steps_per_cycle,
+                                    step_factor=step_factor)
             self.calls += 1
             self.trajectories += int(pre.size)
             k0 = 0
             for k, a in enumerate(parts):
                 outs[k][a] = v[k0:k0 + a.size]
                 k0 += a.size
+        return outs
+
+    def velocities_many(self, ps: Sequence[MotorParams], settings: SimSettings, rows=None,
+                        measure_cycles: int | None = None,
+                        step_factor: float = simulate.STEP_FACTOR) -> list[np.ndarray]:
+        """Model velocities (m/s) over the table for each motor of ``ps`` at the measured
+        preloads and loads, NaN outside ``rows`` (default all): every motor of a drive group in
+        one batched run (:func:`steady_velocity_many`, one kernel call per settle / measure
+        segment, each motor at its own step), with the settle cycles of ``settings`` for all.
+        Entry ``k`` equals ``self.velocities(ps[k], settings, rows=rows,
+        measure_cycles=measure_cycles, step_factor=step_factor)[0]`` bit for bit."""
+        ps = list(ps)
+        n = len(self.table)
+        outs = [np.full(n, np.nan) for _ in ps]
+        if not ps:
+            return outs
+        for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
+            a = idx_g if rows is None else idx_g[np.isin(idx_g, rows)]
+            if a.size == 0:
+                continue
+            k = len(ps)
+            motors = [p for p in ps for _ in range(a.size)]
+            v = steady_velocity_many(motors, drive, np.tile(np.maximum(self.preload_n[a], 0.0), k),
+                                     np.tile(self.load_n[a], k), np.tile(self.start_m_s[a], k),
+                                     settle_cycles=settings.settle_cycles[g],
+                                     measure_cycles=(measure_cycles or settings.measure_cycles
+                                                     or self.windows[g]),
+                                     steps_per_cycle=settings.steps_per_cycle,
+                                     step_factor=step_factor)
+            self.calls += 1
+            self.trajectories += k * int(a.size)
+            for j, out in enumerate(outs):
+                out[a] = v[j * a.size:(j + 1) * a.size]
         return outs
 
     def steady_states(self, p: MotorParams, settings: SimSettings):
