@@ -10,7 +10,12 @@ Measured in the same run:
 4. what convergence costs: the hammering regime (paper, 1 N) per simulated second with the
    impact sub-steps against the same kernel without them (one step per coarse step, the
    accuracy before issue 11), and ``steady_state`` with its per-trajectory stationarity
-   settling on the 8-preload Fig. 18 batch against a fixed 100 + 200 cycles.
+   settling on the 8-preload Fig. 18 batch against a fixed 100 + 200 cycles;
+5. multi-motor batches (the fit's global search): 64 motors (k3 log-spaced 1e8..1e11 N/m, mu
+   0.1..0.6) x 36 preloads, 80 cycles at 2.5 kHz, one ``advance_many`` call against 64
+   ``advance`` calls (results identical, checked), the same with 3 preloads per motor (where a
+   single-motor batch is below ``PARALLEL_MIN_BATCH`` and runs serially), and the big batch at
+   ``step_factor=1.0``.
 
 Goals: >= 100x faster than solve_ivp with < 0.5 % velocity difference; curve < 1 s.
 """
@@ -178,8 +183,63 @@ def main(span_s: float = SPAN_S, n_loads: int = 20) -> dict[str, float]:
     print(f"Fig. 18 batch (8 preloads): stationarity settling {t_ad:.2f} s (settled after "
           f"{', '.join(str(int(c)) for c in ss8.settled_cycles)} cycles) vs fixed 100 + 200 "
           f"cycles {t_fix:.2f} s ({t_ad / t_fix:.1f}x)")
+    res.update(multi_motor())
+    return res
+
+
+def multi_motor(n_motors: int = 64, n_preloads: int = 36, cycles: int = 80,
+                repeats: int = 3) -> dict[str, float]:
+    """Case 5: one multi-motor kernel call per segment against one call per motor."""
+    paper = load_motor("paper")
+    drive = StackDrive.symmetric()
+    motors = [paper.replace(k3_n_per_m=float(k3), mu=float(mu)) for k3, mu in
+              zip(np.logspace(8, 11, n_motors), np.linspace(0.1, 0.6, n_motors))]
+    duration = cycles / drive.frequency_hz
+    res: dict[str, float] = {}
+    print(f"multi-motor batch: {n_motors} motors (k3 1e8..1e11 N/m log-spaced, mu 0.1..0.6), "
+          f"{cycles} cycles at {drive.frequency_hz:.0f} Hz, "
+          f"{S.steps_per_cycle_for(motors[0], drive)}..{S.steps_per_cycle_for(motors[-1], drive)}"
+          " steps per cycle")
+    for n_pre in (n_preloads, 3):
+        pre = np.linspace(0.5, 12.0, n_pre)  # contact loss below ~3.8 N, full contact above
+        ps = [p for p in motors for _ in pre]
+        pre_all = np.tile(pre, n_motors)
+        st = S.initial_state_many(ps, drive, pre_all, 0.0, 0.005)
+        singles = [S.SimState(0.0, *(a[j * n_pre:(j + 1) * n_pre] for a in st.arrays()))
+                   for j in range(n_motors)]
+        box: dict[str, np.ndarray] = {}
+
+        def many(factor: float = S.STEP_FACTOR) -> None:
+            new, _ = S.advance_many(ps, drive, st, duration, preload_n=pre_all,
+                                    step_factor=factor)
+            box["many"] = new.mover_x_m
+
+        def one_by_one() -> None:
+            box["single"] = np.concatenate([
+                S.advance(p, drive, s1, duration, preload_n=pre)[0].mover_x_m
+                for p, s1 in zip(motors, singles)])
+        many()  # warm
+        t_many, t_single = math.inf, math.inf
+        for _ in range(repeats):  # interleaved, so that a busy spell hits both
+            t_many = min(t_many, _best_of(many, 1))
+            t_single = min(t_single, _best_of(one_by_one, 1))
+        same = np.array_equal(box["many"], box["single"])
+        key = f"multi_motor_{n_motors}x{n_pre}"
+        res[f"{key}_s"], res[f"{key}_single_calls_s"] = t_many, t_single
+        res[f"{key}_ratio"] = t_single / t_many
+        print(f"  {n_motors} x {n_pre} preloads: one advance_many call {t_many:.3f} s, "
+              f"{n_motors} advance calls {t_single:.3f} s: {t_single / t_many:.2f}x; results "
+              f"{'identical' if same else 'DIFFER'}")
+        if n_pre == n_preloads:
+            t_coarse = _best_of(lambda: many(1.0), repeats)
+            res[f"{key}_step_factor_1_s"] = t_coarse
+            print(f"  {n_motors} x {n_pre} preloads at step_factor 1.0: {t_coarse:.3f} s "
+                  f"({t_many / t_coarse:.2f}x faster than 0.3)")
     return res
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["multimotor"]:
+        multi_motor()
+    else:
+        main()

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from labrig.physics import load_motor, longitudinal
+from labrig.physics import _kernel, load_motor, longitudinal
 from labrig.physics import simulate as S
 from labrig.physics.kinematics import StackDrive
 from labrig.fit.model import SimSettings, VelocityGroups, steady_velocity_m_s, \
@@ -85,6 +85,20 @@ def test_batch_order_does_not_change_a_result():
     inv = np.argsort(perm)
     for a, b in zip(_fields(ref), _fields(new)):
         np.testing.assert_array_equal(a, b[inv])
+
+
+def test_lanes_cover_the_batch_once_and_balance_the_cost():
+    """The parallel kernel's lanes (one per thread): each trajectory in exactly one lane, the
+    lanes' total costs within the largest single cost of each other."""
+    rng = np.random.default_rng(1)
+    for batch, n_lanes in ((2304, 2), (37, 3), (5, 8), (1, 2)):
+        cost = np.sort(rng.uniform(400, 4217, batch))  # sorted: the worst case for chunks
+        order, start = _kernel.lanes(cost, n_lanes)
+        assert start[0] == 0 and start[-1] == batch and np.all(np.diff(start) > 0)
+        np.testing.assert_array_equal(np.sort(order), np.arange(batch))
+        totals = [cost[order[a:b]].sum() for a, b in zip(start[:-1], start[1:])]
+        assert len(totals) == min(n_lanes, batch)
+        assert max(totals) - min(totals) <= cost.max()
 
 
 def test_recording_needs_one_step_and_then_equals_single_motor_traces():

@@ -307,12 +307,15 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
 def _integrate_parallel(theta0, omega, dts, steps, subs, holds, par, preload, load,
                         y1, y2, v1, v2, ft, xm, vm, timer,
                         stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
-                        acc_fc, acc_contact, order):
-    for j in prange(order.shape[0]):
-        _trajectory(order[j], theta0, omega, dts, steps, subs, holds, par, preload, load,
-                    y1, y2, v1, v2, ft, xm, vm, timer,
-                    stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
-                    acc_fc, acc_contact)
+                        acc_fc, acc_contact, order, lane_start):
+    # one prange iteration per lane (= per thread): lane t runs order[lane_start[t]:
+    # lane_start[t + 1]] in turn
+    for t in prange(lane_start.shape[0] - 1):
+        for j in range(lane_start[t], lane_start[t + 1]):
+            _trajectory(order[j], theta0, omega, dts, steps, subs, holds, par, preload, load,
+                        y1, y2, v1, v2, ft, xm, vm, timer,
+                        stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
+                        acc_fc, acc_contact)
 
 
 @njit(cache=True)
@@ -331,21 +334,22 @@ def _integrate_serial(theta0, omega, dts, steps, subs, holds, par, preload, load
 PARALLEL_MIN_BATCH = 4
 
 
-def interleaved_order(cost: np.ndarray, n_threads: int) -> np.ndarray:
-    """Order in which :func:`_integrate_parallel` visits the trajectories: ``prange`` hands each
-    of ``n_threads`` threads one contiguous chunk of the iteration space, so the trajectories
-    are sorted by ``cost`` (descending) and dealt out in a snake (0, 1, .., n-1, n-1, .., 0)
-    over the chunks; every chunk then gets about the same total cost. Results do not depend
-    on the order."""
+def lanes(cost: np.ndarray, n_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Split a batch into ``n_lanes`` lanes of about equal total ``cost`` (one lane per thread
+    of :func:`_integrate_parallel`; numba hands each thread one contiguous chunk of a
+    ``prange``, so without lanes a batch sorted by cost loads one thread with the expensive
+    trajectories): sorted by cost (descending) and dealt out in a snake (0, 1, .., n-1, n-1,
+    .., 0). Returns ``(order, lane_start)``: lane ``t`` runs ``order[lane_start[t]:
+    lane_start[t + 1]]``. Results do not depend on the lanes."""
     batch = cost.shape[0]
-    if n_threads <= 1 or batch <= n_threads:
-        return np.arange(batch, dtype=np.int64)
+    n = max(1, min(int(n_lanes), batch))
     ranked = np.argsort(-cost, kind="stable")
-    rounds = -(-batch // n_threads)
-    lane = np.arange(rounds * n_threads) % (2 * n_threads)
-    lane = np.where(lane < n_threads, lane, 2 * n_threads - 1 - lane)[:batch]
-    # chunk c holds the ranks dealt to lane c, in rank order
-    return ranked[np.argsort(lane, kind="stable")].astype(np.int64)
+    lane = np.arange(batch) % (2 * n)
+    lane = np.where(lane < n, lane, 2 * n - 1 - lane)
+    order = ranked[np.argsort(lane, kind="stable")].astype(np.int64)
+    lane_start = np.zeros(n + 1, dtype=np.int64)
+    lane_start[1:] = np.cumsum(np.bincount(lane, minlength=n))
+    return order, lane_start
 
 
 def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
@@ -366,8 +370,8 @@ def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
     ``stride``-th step goes to the ``rec_*`` arrays (shape ``(batch, n_steps // stride)``).
     ``acc_fc`` / ``acc_contact`` (float, batch) receive the sum over steps of the normal force
     (N) and of the fraction of each step in contact. Trajectories run in parallel threads
-    (numba ``prange``, in :func:`interleaved_order` of their step counts) when the batch has
-    at least ``PARALLEL_MIN_BATCH`` of them.
+    (numba ``prange``, :func:`lanes` balanced by their step counts) when the batch has at least
+    ``PARALLEL_MIN_BATCH`` of them.
     """
     batch = preload.shape[0]
     if params.shape != (batch, N_PARAMS):
@@ -383,8 +387,7 @@ def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
             stride, rec_y1, rec_v1, rec_fc, rec_ft, rec_xm, rec_vm,
             acc_fc, acc_contact)
     if batch >= PARALLEL_MIN_BATCH:
-        cost = n_steps.astype(np.float64)
-        _integrate_parallel(*args, interleaved_order(cost, get_num_threads()))
+        _integrate_parallel(*args, *lanes(n_steps.astype(np.float64), get_num_threads()))
     else:
         _integrate_serial(*args)
 
