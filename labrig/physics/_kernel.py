@@ -334,21 +334,30 @@ def _integrate_serial(theta0, omega, dts, steps, subs, holds, par, preload, load
 PARALLEL_MIN_BATCH = 4
 
 
-def lanes(cost: np.ndarray, n_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+@njit(cache=True)
+def lanes(cost, n_lanes):
     """Split a batch into ``n_lanes`` lanes of about equal total ``cost`` (one lane per thread
     of :func:`_integrate_parallel`; numba hands each thread one contiguous chunk of a
     ``prange``, so without lanes a batch sorted by cost loads one thread with the expensive
     trajectories): sorted by cost (descending) and dealt out in a snake (0, 1, .., n-1, n-1,
-    .., 0). Returns ``(order, lane_start)``: lane ``t`` runs ``order[lane_start[t]:
+    .., 0). Returns ``(order, lane_start)`` (int64): lane ``t`` runs ``order[lane_start[t]:
     lane_start[t + 1]]``. Results do not depend on the lanes."""
     batch = cost.shape[0]
-    n = max(1, min(int(n_lanes), batch))
-    ranked = np.argsort(-cost, kind="stable")
-    lane = np.arange(batch) % (2 * n)
-    lane = np.where(lane < n, lane, 2 * n - 1 - lane)
-    order = ranked[np.argsort(lane, kind="stable")].astype(np.int64)
+    n = max(1, min(n_lanes, batch))
+    ranked = np.argsort(-cost, kind="mergesort")
+    lane = np.empty(batch, dtype=np.int64)
     lane_start = np.zeros(n + 1, dtype=np.int64)
-    lane_start[1:] = np.cumsum(np.bincount(lane, minlength=n))
+    for r in range(batch):
+        k = r % (2 * n)
+        lane[r] = k if k < n else 2 * n - 1 - k
+        lane_start[lane[r] + 1] += 1
+    for t in range(n):
+        lane_start[t + 1] += lane_start[t]
+    order = np.empty(batch, dtype=np.int64)
+    fill = lane_start[:-1].copy()
+    for r in range(batch):
+        order[fill[lane[r]]] = ranked[r]
+        fill[lane[r]] += 1
     return order, lane_start
 
 

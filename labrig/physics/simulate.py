@@ -43,13 +43,21 @@ end-of-step one cut the time-step error of a compliant contact at 600 steps per 
 0.6-3 % to <= 0.15 % (full contact, 4-8 N). Rail friction is applied after the stick test (a
 stick step with rail friction is then not exact).
 
-Step size: ``dt <= min(1 / (steps_per_cycle f), 0.3 / w_max, 0.3 m_i / c_ii)`` with ``w_max`` the
+Step size: ``dt <= min(1 / (steps_per_cycle f), s / w_max, s m_i / c_ii)`` with ``w_max`` the
 highest undamped longitudinal mode (71 kHz foot-contact mode for the default motor; the last
-bound guards strong contact damping). Notes section 5: >= 400 steps per cycle for convergence.
+bound guards strong contact damping) and the accuracy factor ``s = step_factor`` (default
+``STEP_FACTOR = 0.3``; velocity Verlet is stable below ``w dt = 2``, and 1.0 moves full-contact
+velocities by <= 0.012 % of the tip speed, tests/test_multimotor.py). Notes section 5: >= 400
+steps per cycle for convergence.
 Impacts (notes sections 6-7): a step in which the contact opens or closes, and the steps of one
 contact period ``2 pi sqrt(m1 / (k1 + k3))`` after it, are integrated in sub-steps of
 ``1 / IMPACT_STEPS_PER_CONTACT_PERIOD`` of that period (:func:`impact_substeps`); the
 remaining count is state (``SimState.impact_steps_left``).
+
+Multi-motor batches (:func:`initial_state_many`, :func:`advance_many`): trajectory ``i`` runs
+its own motor ``params_list[i]`` at its own step and impact sub-steps, all under one drive in
+one kernel call (the fit's search evaluates many parameter vectors at once); each trajectory
+equals its single-motor run bit for bit.
 
 Steady state (:func:`steady_state`): each trajectory settles on its own, window by window,
 until :func:`is_stationary` passes on its own window means, so a result does not depend on the
@@ -79,8 +87,9 @@ from labrig.physics.params import MotorParams
 
 __all__ = [
     "SimState", "Trace", "SteadyState", "time_step_s", "steps_per_cycle_for", "initial_state",
-    "advance", "steady_state", "initial_state_many", "advance_many", "STEP_FACTOR", "speed_vs_preload", "thrust_velocity_curve",
+    "advance", "steady_state", "speed_vs_preload", "thrust_velocity_curve",
     "closed_form_velocity_m_s", "auto_settle_cycles", "impact_substeps", "is_stationary",
+    "initial_state_many", "advance_many", "STEP_FACTOR",
 ]
 
 #: minimum / maximum number of settling cycles chosen by :func:`auto_settle_cycles`
@@ -359,6 +368,14 @@ def _steps_of(motors: list[MotorParams], index: np.ndarray, drive: StackDrive,
     """:class:`_Steps` of a batch whose trajectory ``b`` runs ``motors[index[b]]``;
     ``per_motor(p)`` gives a motor's ``(n_steps, dt)``."""
     m = len(motors)
+    if m == 1:  # broadcast (the common single-motor call, kept cheap)
+        batch = index.shape[0]
+        n_1, dt_1 = per_motor(motors[0])
+        sub_1, hold_1 = impact_substeps(motors[0], float(dt_1))
+        return _Steps(np.full(batch, float(dt_1)), np.full(batch, n_1, dtype=np.int64),
+                      np.full(batch, sub_1, dtype=np.int64),
+                      np.full(batch, hold_1, dtype=np.int64),
+                      np.tile(_kernel_row(motors[0], drive), (batch, 1)))
     dt, n = np.empty(m), np.empty(m, dtype=np.int64)
     n_sub, hold = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
     rows = np.empty((m, _kernel.N_PARAMS))
