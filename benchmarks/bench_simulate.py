@@ -219,17 +219,21 @@ def multi_motor(n_motors: int = 64, n_preloads: int = 36, cycles: int = 80,
                 S.advance(p, drive, s1, duration, preload_n=pre)[0].mover_x_m
                 for p, s1 in zip(motors, singles)])
         many()  # warm
-        t_many, t_single = math.inf, math.inf
+        wall = {"many": math.inf, "single": math.inf}
+        cpu = dict(wall)
         for _ in range(repeats):  # interleaved, so that a busy spell hits both
-            t_many = min(t_many, _best_of(many, 1))
-            t_single = min(t_single, _best_of(one_by_one, 1))
+            for name, fun in (("many", many), ("single", one_by_one)):
+                c = time.process_time()
+                wall[name] = min(wall[name], _best_of(fun, 1))
+                cpu[name] = min(cpu[name], time.process_time() - c)
         same = np.array_equal(box["many"], box["single"])
         key = f"multi_motor_{n_motors}x{n_pre}"
-        res[f"{key}_s"], res[f"{key}_single_calls_s"] = t_many, t_single
-        res[f"{key}_ratio"] = t_single / t_many
-        print(f"  {n_motors} x {n_pre} preloads: one advance_many call {t_many:.3f} s, "
-              f"{n_motors} advance calls {t_single:.3f} s: {t_single / t_many:.2f}x; results "
-              f"{'identical' if same else 'DIFFER'}")
+        res[f"{key}_s"], res[f"{key}_single_calls_s"] = wall["many"], wall["single"]
+        res[f"{key}_ratio"] = wall["single"] / wall["many"]
+        print(f"  {n_motors} x {n_pre} preloads: one advance_many call {wall['many']:.3f} s, "
+              f"{n_motors} advance calls {wall['single']:.3f} s: "
+              f"{wall['single'] / wall['many']:.2f}x (CPU time of all threads {cpu['many']:.2f}"
+              f" s / {cpu['single']:.2f} s); results {'identical' if same else 'DIFFER'}")
         if n_pre == n_preloads:
             t_coarse = _best_of(lambda: many(1.0), repeats)
             res[f"{key}_step_factor_1_s"] = t_coarse
