@@ -400,6 +400,7 @@ def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
     else:
         _integrate_serial(*args)
 
+
 def empty_records(batch: int, n_rec: int) -> tuple[np.ndarray, ...]:
     """Six ``(batch, n_rec)`` float arrays for :func:`integrate`'s ``rec_*`` arguments."""
     return tuple(np.empty((batch, n_rec)) for _ in range(6))
