@@ -7,11 +7,16 @@ boundary lies above every preload, it keeps a handful of points and stops there.
 
 1. candidates: a scrambled Sobol sequence (``scipy.stats.qmc``) over the searched coordinates
    (the rows of :data:`labrig.fit.parameters.PARAMETERS` with ``search=True`` that are free:
-   k3 1e8-1e11 N/m and mu 0.05-0.8 on log scales, gamma a decade either side of nominal), plus
-   the nominal motor; then short soft-L1 least-squares runs (multi-start) from the best few
-   distinct candidates; the lowest cost of all wins;
-2. the foot gain (the amplitude curve's scale) is profiled per candidate: the amplitude model
-   is linear in it, so its weighted least-squares value is one division;
+   k3 1e8-1e11 N/m and mu 0.05-0.8 on log scales; gamma, a decade either side of nominal, is
+   profiled instead, item 2), plus the nominal motor; then short soft-L1 least-squares runs
+   (multi-start) over all of them from the best few distinct candidates; the lowest cost of
+   all wins;
+2. profiled per candidate: the foot gain (the amplitude curve's scale; the amplitude model is
+   linear in it, so its weighted least-squares value is one division) and gamma (the lateral
+   amplitude, which scales the velocities: not linearly, the tangential compliance takes a
+   share of the tip's travel, so ``LATERAL_ROUNDS`` secant rounds in ``ln gamma``, each a batched
+   run of the better half of the candidates at their nominal gamma). With gamma profiled, 64 Sobol points cover the k3-mu plane about
+   as densely as 512 cover the three coordinates;
 3. every velocity point is simulated at every candidate (the time-domain model covers contact
    loss, so which points separate follows each candidate's own parameters). The cost is a
    chi-squared whose velocity tolerance has a floor, ``sigma_v + 2 % |v| + SCAN_FLOOR v_rms``
@@ -22,10 +27,12 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    (the same neighbours ranked 5th-13th). The amplitude points keep their own errors, each
    squared residual truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
    weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
-4. velocities: the time-domain kernel (:meth:`labrig.fit.model.VelocityGroups.velocities`) with
-   short windows (``FitOptions.search_settle_cycles``, ``search_measure_cycles``). With a Dask
-   client the candidates are split into chunks evaluated on its workers, and the multi-start
-   runs there too.
+4. velocities: the time-domain kernel, every candidate's points in one batched run per drive
+   group (:meth:`labrig.fit.model.VelocityGroups.velocities_many`; in the multi-start, the
+   Jacobian's motors share one run), with short windows (``FitOptions.search_settle_cycles``,
+   ``search_measure_cycles``) and a coarser step (``SCAN_STEP_FACTOR``). With a Dask client the
+   candidates are split into chunks evaluated on its workers, and the multi-start runs there
+   too.
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, ampli
 from labrig.fit.problem import amplitude_selection
 
 __all__ = ["global_search", "candidate_costs", "refine_candidate", "scan_tolerance_m_s",
-           "SEARCH_CAP", "SCAN_FLOOR"]
+           "SEARCH_CAP", "SCAN_FLOOR", "SCAN_STEP_FACTOR"]
 
 log = logging.getLogger("labrig.fit")
 
@@ -51,6 +58,13 @@ log = logging.getLogger("labrig.fit")
 SEARCH_CAP = 25.0
 #: floor of the scan's velocity tolerance, as a fraction of the rms measured velocity
 SCAN_FLOOR = 0.05
+#: accuracy factor of the scan's time step (``step_factor / w_max``, :mod:`labrig.physics.simulate`;
+#: 0.3 elsewhere): velocity Verlet is stable below 2, and the scan only ranks candidates
+SCAN_STEP_FACTOR = 1.0
+#: rounds of the scan's gamma profile (item 2), each a batched run of the better half of the
+#: candidates (at least ``LATERAL_KEEP``) at their first cost
+LATERAL_ROUNDS = 2
+LATERAL_KEEP = 8
 
 
 def scan_tolerance_m_s(data: FitData) -> np.ndarray:
@@ -95,33 +109,75 @@ def _amplitude_cost(p: Any, data: FitData) -> float:
                  + SEARCH_CAP * (len(data.amplitude) - rows.size))
 
 
+def _lateral_rounds(par: Parametrisation, us: list[np.ndarray], velocities: list[np.ndarray],
+                    v_data: np.ndarray, w: np.ndarray, history: list[list[tuple[float, float]]],
+                    j: int) -> list[np.ndarray]:
+    """One profiling round of the lateral coordinate ``j`` (gamma): move each candidate's
+    ``ln gamma`` so that its model velocities scale onto the data (weighted least-squares scale
+    ``s``, ``d ln gamma = ln s / m``), with ``m = -d ln s / d ln gamma`` from the candidate's
+    previous round (1 in the first; within [0.5, 3]), inside the bounds."""
+    lo, hi = (b[j] for b in par.bounds())
+    out = []
+    for u, v, hist in zip(us, velocities, history):
+        den = float(np.sum(w * v * v))
+        sc = float(np.sum(w * v * v_data)) / den if den > 0 else math.nan
+        if not (math.isfinite(sc) and sc > 0):
+            out.append(u)
+            continue
+        ls = math.log(sc)
+        m = 1.0
+        if hist and hist[-1][0] != u[j]:
+            m = min(3.0, max(0.5, -(ls - hist[-1][1]) / (u[j] - hist[-1][0])))
+        hist.append((float(u[j]), ls))
+        u = u.copy()
+        u[j] = min(hi, max(lo, u[j] + ls / m))
+        out.append(u)
+    return out
+
+
 def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.ndarray],
-                    settle_cycles: int, measure_cycles: int, steps_per_cycle: int
-                    ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Scan cost (module docstring, item 3) of each candidate ``u`` (foot gain profiled first);
-    returns (costs, the profiled candidates). Plain data in and out, so it can run on a Dask
-    worker."""
+                    settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
+                    lateral_rounds: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Scan cost (module docstring, item 3) of each candidate ``u``, foot gain profiled first
+    and, with ``lateral_rounds``, gamma profiled in that many rounds (item 2); returns (costs,
+    the profiled candidates). Every candidate's velocity points are in one batched simulator
+    run per drive group and round (each motor at its own step, ``SCAN_STEP_FACTOR``). Plain
+    data in and out, so it can run on a Dask worker."""
+    out = [_profile_foot_gain(par, data, np.asarray(u, float)) for u in candidates]
+    if len(data.velocity) == 0 or not out:
+        return np.array([_amplitude_cost(par.motor(u), data) for u in out]), out
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
     tol = scan_tolerance_m_s(data)
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
-    costs, out = np.empty(len(candidates)), []
-    for k, u0 in enumerate(candidates):
-        u = _profile_foot_gain(par, data, np.asarray(u0, float))
-        out.append(u)
-        p = par.motor(u)
-        cost = _amplitude_cost(p, data)
-        if len(data.velocity):
-            v = groups.velocities(p, st, measure_cycles=short)[0]
-            cost += float(np.sum(((v_data - v) / tol) ** 2))
-        costs[k] = cost
+
+    def simulate(us: list[np.ndarray]) -> list[np.ndarray]:
+        return groups.velocities_many([par.motor(u) for u in us], st, measure_cycles=short,
+                                      step_factor=SCAN_STEP_FACTOR)
+
+    def cost(u: np.ndarray, vk: np.ndarray) -> float:
+        return _amplitude_cost(par.motor(u), data) + float(np.sum(((v_data - vk) / tol) ** 2))
+
+    v = simulate(out)
+    costs = np.array([cost(u, vk) for u, vk in zip(out, v)])
+    if lateral_rounds and "gamma" in par.names:
+        # the better half (at least LATERAL_KEEP) goes through the rounds
+        keep = np.argsort(costs)[:max(LATERAL_KEEP, (len(out) + 1) // 2)]
+        us, vs = [out[k] for k in keep], [v[k] for k in keep]
+        history: list[list[tuple[float, float]]] = [[] for _ in keep]
+        for _ in range(lateral_rounds):
+            us = _lateral_rounds(par, us, vs, v_data, tol ** -2, history, par.index("gamma"))
+            vs = simulate(us)
+        for k, u, vk in zip(keep, us, vs):
+            out[k] = u
+            costs[k] = cost(u, vk)
     return costs, out
 
 
 def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts: Any, spc: int,
-              client: Any) -> tuple[np.ndarray, list[np.ndarray]]:
-    args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc)
+              client: Any, lateral_rounds: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc, lateral_rounds)
     if client is None:
         return candidate_costs(par, data, cands, *args)
     n_chunks = max(1, min(len(cands), 4 * len(getattr(client, "ncores", lambda: {1: 1})())))
@@ -138,8 +194,8 @@ def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: 
                      max_nfev: int) -> np.ndarray:
     """A short soft-L1 least squares of the ``dims`` coordinates from ``u0`` over every velocity
     point in the scan's tolerance (:func:`scan_tolerance_m_s`; foot gain profiled at every
-    evaluation), with the scan's short simulations; returns the end point. Plain data in and
-    out (Dask worker)."""
+    evaluation), with the scan's short simulations; the forward-difference Jacobian's motors
+    share one batched run. Returns the end point. Plain data in and out (Dask worker)."""
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
     tol = scan_tolerance_m_s(data)
@@ -149,17 +205,34 @@ def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: 
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
     lo_b, hi_b = par.bounds()
+    lo, hi = lo_b[dims], hi_b[dims]
+    rel = par.fd_steps()[dims]
+
+    def residuals(xs: list[np.ndarray]) -> list[np.ndarray]:
+        motors = []
+        for x in xs:
+            u = u0.copy()
+            u[dims] = x
+            motors.append(par.motor(_profile_foot_gain(par, data, u)))
+        v = groups.velocities_many(motors, st, measure_cycles=short,
+                                   step_factor=SCAN_STEP_FACTOR)
+        return [(v_data - vk) / tol for vk in v]
 
     def fun(x: np.ndarray) -> np.ndarray:
-        u = u0.copy()
-        u[dims] = x
-        u = _profile_foot_gain(par, data, u)
-        return (v_data - groups.velocities(par.motor(u), st, measure_cycles=short)[0]) / tol
+        return residuals([x])[0]
 
-    x0 = np.clip(u0[dims], lo_b[dims], hi_b[dims])
-    res = least_squares(fun, x0, bounds=(lo_b[dims], hi_b[dims]), method="trf",
-                        x_scale=par.x_scale(dims), diff_step=par.fd_steps()[dims],
-                        loss="soft_l1", f_scale=3.0, ftol=1e-3, xtol=1e-3, max_nfev=max_nfev)
+    def jac(x: np.ndarray) -> np.ndarray:
+        # forward differences, stepping inwards at an upper bound (as least_squares' own)
+        h = rel * np.maximum(1.0, np.abs(x))
+        h = np.where(x + h > hi, -h, h)
+        xs = [x] + [x + h[j] * np.eye(x.size)[j] for j in range(x.size)]
+        r = residuals(xs)
+        return np.column_stack([(r[j + 1] - r[0]) / h[j] for j in range(x.size)])
+
+    x0 = np.clip(u0[dims], lo, hi)
+    res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf",
+                        x_scale=par.x_scale(dims), loss="soft_l1", f_scale=3.0, ftol=1e-3,
+                        xtol=1e-3, max_nfev=max_nfev)
     u = u0.copy()
     u[dims] = res.x
     return _profile_foot_gain(par, data, u)
@@ -185,27 +258,30 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
     if dims.size == 0 or len(data.velocity) == 0:
         return _profile_foot_gain(par, data, u0)
     lo_b, hi_b = par.bounds()
-    lo, hi = lo_b[dims], hi_b[dims]
-    sampler = qmc.Sobol(d=dims.size, scramble=True, seed=opts.search_seed)
-    n1 = 2 ** int(math.ceil(math.log2(max(2, opts.search_points))))
+    # gamma, when searched, is profiled per candidate (item 2), so the Sobol set covers the rest
+    rounds = LATERAL_ROUNDS if "gamma" in par.names and par.index("gamma") in dims else 0
+    sobol = dims[dims != par.index("gamma")] if rounds else dims
     cands = [u0.copy()]
-    for s in sampler.random(n1):
-        u = u0.copy()
-        u[dims] = lo + (hi - lo) * s
-        cands.append(u)
-    costs, profiled = _evaluate(par, data, cands, opts, spc, client)
+    if sobol.size:
+        sampler = qmc.Sobol(d=sobol.size, scramble=True, seed=opts.search_seed)
+        n1 = 2 ** int(math.ceil(math.log2(max(2, opts.search_points))))
+        for s in sampler.random(n1):
+            u = u0.copy()
+            u[sobol] = lo_b[sobol] + (hi_b[sobol] - lo_b[sobol]) * s
+            cands.append(u)
+    costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds)
     n_eval = len(cands)
     # multi-start: short local fits from the best distinct candidates
     order = np.argsort(costs)
     starts: list[np.ndarray] = []
-    span = hi - lo
+    span = hi_b[dims] - lo_b[dims]
     for k in order:
         if len(starts) >= opts.search_starts:
             break
         if all(np.max(np.abs(profiled[k][dims] - s[dims]) / span) > 0.05 for s in starts):
             starts.append(profiled[k])
     ends = _refine_all(par, data, starts, dims, opts, spc, client)
-    c2, p2 = _evaluate(par, data, ends, opts, spc, client)
+    c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds)
     costs = np.concatenate([costs, c2])
     profiled += p2
     k = int(np.argmin(costs))
