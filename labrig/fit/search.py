@@ -137,15 +137,22 @@ def _lateral_rounds(par: Parametrisation, us: list[np.ndarray], velocities: list
 
 def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.ndarray],
                     settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
-                    lateral_rounds: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
+                    lateral_rounds: int = 0, velocities: list[np.ndarray] | None = None
+                    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """Scan cost (module docstring, item 3) of each candidate ``u``, foot gain profiled first
-    and, with ``lateral_rounds``, gamma profiled in that many rounds (item 2); returns (costs,
-    the profiled candidates). Every candidate's velocity points are in one batched simulator
-    run per drive group and round (each motor at its own step, ``SCAN_STEP_FACTOR``). Plain
-    data in and out, so it can run on a Dask worker."""
-    out = [_profile_foot_gain(par, data, np.asarray(u, float)) for u in candidates]
+    (unless ``velocities``, the model velocities of already profiled candidates, are given) and
+    then gamma in ``lateral_rounds`` rounds (item 2); returns (costs, the profiled candidates,
+    their model velocities in m/s). Every candidate's velocity points are in one batched
+    simulator run per drive group and round (each motor at its own step,
+    ``SCAN_STEP_FACTOR``). Each candidate's result depends on its own inputs only, so chunks
+    of candidates can run on Dask workers."""
+    if velocities is None:
+        out = [_profile_foot_gain(par, data, np.asarray(u, float)) for u in candidates]
+    else:
+        out = [np.asarray(u, float) for u in candidates]
     if len(data.velocity) == 0 or not out:
-        return np.array([_amplitude_cost(par.motor(u), data) for u in out]), out
+        return (np.array([_amplitude_cost(par.motor(u), data) for u in out]), out,
+                [np.zeros(0) for _ in out])
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
     tol = scan_tolerance_m_s(data)
@@ -156,37 +163,46 @@ def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.nda
         return groups.velocities_many([par.motor(u) for u in us], st, measure_cycles=short,
                                       step_factor=SCAN_STEP_FACTOR)
 
-    def cost(u: np.ndarray, vk: np.ndarray) -> float:
-        return _amplitude_cost(par.motor(u), data) + float(np.sum(((v_data - vk) / tol) ** 2))
-
-    v = simulate(out)
-    costs = np.array([cost(u, vk) for u, vk in zip(out, v)])
+    v = simulate(out) if velocities is None else list(velocities)
     if lateral_rounds and "gamma" in par.names:
-        # the better half (at least LATERAL_KEEP) goes through the rounds
-        keep = np.argsort(costs)[:max(LATERAL_KEEP, (len(out) + 1) // 2)]
-        us, vs = [out[k] for k in keep], [v[k] for k in keep]
-        history: list[list[tuple[float, float]]] = [[] for _ in keep]
+        history: list[list[tuple[float, float]]] = [[] for _ in out]
         for _ in range(lateral_rounds):
-            us = _lateral_rounds(par, us, vs, v_data, tol ** -2, history, par.index("gamma"))
-            vs = simulate(us)
-        for k, u, vk in zip(keep, us, vs):
-            out[k] = u
-            costs[k] = cost(u, vk)
-    return costs, out
+            out = _lateral_rounds(par, out, v, v_data, tol ** -2, history, par.index("gamma"))
+            v = simulate(out)
+    costs = np.array([_amplitude_cost(par.motor(u), data)
+                      + float(np.sum(((v_data - vk) / tol) ** 2)) for u, vk in zip(out, v)])
+    return costs, out, v
+
+
+def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.ndarray],
+             args: tuple, lateral_rounds: int, velocities: list[np.ndarray] | None
+             ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """:func:`candidate_costs` here, or in chunks on the workers of a Dask ``client``."""
+    if client is None:
+        return candidate_costs(par, data, cands, *args, lateral_rounds, velocities)
+    n_chunks = max(1, min(len(cands), 4 * len(client.ncores())))
+    bounds = np.linspace(0, len(cands), n_chunks + 1).astype(int)
+    futures = [client.submit(candidate_costs, par, data, cands[i:j], *args, lateral_rounds,
+                             None if velocities is None else velocities[i:j], pure=False)
+               for i, j in zip(bounds[:-1], bounds[1:]) if j > i]
+    results = client.gather(futures)
+    return (np.concatenate([r[0] for r in results]), [u for r in results for u in r[1]],
+            [v for r in results for v in r[2]])
 
 
 def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts: Any, spc: int,
               client: Any, lateral_rounds: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc, lateral_rounds)
-    if client is None:
-        return candidate_costs(par, data, cands, *args)
-    n_chunks = max(1, min(len(cands), 4 * len(getattr(client, "ncores", lambda: {1: 1})())))
-    chunks = [list(c) for c in np.array_split(np.array(cands), n_chunks) if len(c)]
-    futures = [client.submit(candidate_costs, par, data, c, *args, pure=False) for c in chunks]
-    results = client.gather(futures)
-    costs = np.concatenate([r[0] for r in results])
-    profiled = [u for r in results for u in r[1]]
-    return costs, profiled
+    """Scan costs and profiled candidates: every candidate at its own gamma, then the better
+    half (at least ``LATERAL_KEEP``) through the gamma rounds (module docstring, item 2)."""
+    args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc)
+    costs, out, v = _chunked(client, par, data, cands, args, 0, None)
+    if lateral_rounds and "gamma" in par.names and len(data.velocity):
+        keep = np.argsort(costs, kind="stable")[:max(LATERAL_KEEP, (len(out) + 1) // 2)]
+        c2, u2, _ = _chunked(client, par, data, [out[k] for k in keep], args, lateral_rounds,
+                             [v[k] for k in keep])
+        for k, c, u in zip(keep, c2, u2):
+            costs[k], out[k] = c, u
+    return costs, out
 
 
 def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: np.ndarray,
