@@ -5,6 +5,8 @@ step bound (default = the step before the keyword existed, 1.0 close to it in fu
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -183,6 +185,27 @@ def test_coarse_step_factor_stays_close_in_full_contact():
             tip = DRIVE.omega_rad_s * S.tip_motion(p, DRIVE).lateral_amplitude_m
             dv = np.abs(b.mean_velocity_m_s - a.mean_velocity_m_s)
             np.testing.assert_array_less(dv, 5e-4 * tip)
+
+
+def test_coarse_step_factor_coarsens_impacts_and_stays_close_in_contact_loss():
+    """``step_factor = 1.0`` also takes ``0.3 / 1.0`` of the default impact sub-steps; in contact
+    loss (0.3 to 0.9 dF, k3 2e9 and 1e10 N/m; 20 + 20 cycles, the fit scan's windows) the
+    velocities moved by <= 0.05 % of the tip speed ``w x_P``; asserted: 0.5 % (10x margin)."""
+    p = PAPER.replace(k3_n_per_m=1e10)
+    dt = S.time_step_s(p, DRIVE)
+    tc = 2 * math.pi * math.sqrt(p.m1_kg / (p.k1_n_per_m + p.k3_n_per_m))
+    assert S.impact_substeps(p, dt)[0] == math.ceil(dt * 400 / tc - 1e-9)
+    assert S.impact_substeps(p, dt, S._impact_steps(1.0))[0] == math.ceil(dt * 120 / tc - 1e-9)
+    assert S._impact_steps(S.STEP_FACTOR) is None
+    for k3 in (2e9, 1e10):
+        p = PAPER.replace(k3_n_per_m=k3)
+        pre = np.array([0.3, 0.6, 0.9]) * longitudinal.contact_force_amplitude_n(p, DRIVE)
+        a = S.steady_state(p, DRIVE, pre, settle_cycles=20, measure_cycles=20)
+        b = S.steady_state(p, DRIVE, pre, settle_cycles=20, measure_cycles=20, step_factor=1.0)
+        assert np.all(a.contact_fraction < 0.8)
+        tip = DRIVE.omega_rad_s * S.tip_motion(p, DRIVE).lateral_amplitude_m
+        np.testing.assert_array_less(np.abs(b.mean_velocity_m_s - a.mean_velocity_m_s),
+                                     5e-3 * tip)
 
 
 # ------------------------------------------------------------------------------- fit model

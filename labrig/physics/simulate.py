@@ -51,7 +51,8 @@ velocities by <= 0.012 % of the tip speed, tests/test_multimotor.py). Notes sect
 steps per cycle for convergence.
 Impacts (notes sections 6-7): a step in which the contact opens or closes, and the steps of one
 contact period ``2 pi sqrt(m1 / (k1 + k3))`` after it, are integrated in sub-steps of
-``1 / IMPACT_STEPS_PER_CONTACT_PERIOD`` of that period (:func:`impact_substeps`); the
+``1 / IMPACT_STEPS_PER_CONTACT_PERIOD`` of that period (:func:`impact_substeps`; a
+``step_factor`` other than the default scales that count by ``STEP_FACTOR / step_factor``); the
 remaining count is state (``SimState.impact_steps_left``).
 
 Multi-motor batches (:func:`initial_state_many`, :func:`advance_many`): trajectory ``i`` runs
@@ -327,6 +328,15 @@ def impact_substeps(params: MotorParams, dt_s: float,
     return n_sub, hold
 
 
+def _impact_steps(step_factor: float) -> int | None:
+    """Steps per contact period in impacts at accuracy factor ``step_factor``: the default
+    (None) at ``STEP_FACTOR``, else ``IMPACT_STEPS_PER_CONTACT_PERIOD`` scaled by ``STEP_FACTOR
+    / step_factor`` (a coarser step is coarser in impacts too), at least 20."""
+    if step_factor == STEP_FACTOR:
+        return None
+    return max(20, int(round(IMPACT_STEPS_PER_CONTACT_PERIOD * STEP_FACTOR / step_factor)))
+
+
 def _theta(drive: StackDrive, t_s: float) -> float:
     """Drive angle ``w t`` reduced to one period (rad), from the absolute time ``t_s``."""
     return drive.omega_rad_s * math.fmod(t_s, 1.0 / drive.frequency_hz)
@@ -364,14 +374,15 @@ class _Steps:
 
 
 def _steps_of(motors: list[MotorParams], index: np.ndarray, drive: StackDrive,
-              per_motor) -> _Steps:
+              per_motor, impact_steps: int | None = None) -> _Steps:
     """:class:`_Steps` of a batch whose trajectory ``b`` runs ``motors[index[b]]``;
-    ``per_motor(p)`` gives a motor's ``(n_steps, dt)``."""
+    ``per_motor(p)`` gives a motor's ``(n_steps, dt)``; ``impact_steps``: steps per contact
+    period in impacts (:func:`impact_substeps`; None: its default)."""
     m = len(motors)
     if m == 1:  # broadcast (the common single-motor call, kept cheap)
         batch = index.shape[0]
         n_1, dt_1 = per_motor(motors[0])
-        sub_1, hold_1 = impact_substeps(motors[0], float(dt_1))
+        sub_1, hold_1 = impact_substeps(motors[0], float(dt_1), impact_steps)
         return _Steps(np.full(batch, float(dt_1)), np.full(batch, n_1, dtype=np.int64),
                       np.full(batch, sub_1, dtype=np.int64),
                       np.full(batch, hold_1, dtype=np.int64),
@@ -381,7 +392,7 @@ def _steps_of(motors: list[MotorParams], index: np.ndarray, drive: StackDrive,
     rows = np.empty((m, _kernel.N_PARAMS))
     for j, p in enumerate(motors):
         n[j], dt[j] = per_motor(p)
-        n_sub[j], hold[j] = impact_substeps(p, float(dt[j]))
+        n_sub[j], hold[j] = impact_substeps(p, float(dt[j]), impact_steps)
         rows[j] = _kernel_row(p, drive)
     return _Steps(dt[index], n[index], n_sub[index], hold[index], rows[index])
 
@@ -630,7 +641,7 @@ def _advance(motors: list[MotorParams], index: np.ndarray, drive: StackDrive, st
         n = int(math.ceil(duration_s / dt_max - 1e-9)) if duration_s > 0 else 0
         return n, (duration_s / n if n else 0.0)
 
-    steps = _steps_of(motors, index, drive, per_motor)
+    steps = _steps_of(motors, index, drive, per_motor, _impact_steps(sf))
     if stride and batch and np.any(steps.n_steps != steps.n_steps[0]):
         raise ValueError(f"record_stride = {record_stride!r} needs the same step for every "
                          f"trajectory; the motors need {sorted(set(steps.n_steps.tolist()))} "
