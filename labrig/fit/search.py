@@ -27,7 +27,10 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    (the same neighbours ranked 5th-13th). The amplitude points keep their own errors, each
    squared residual truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
    weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
-4. velocities: the time-domain kernel, every candidate's points in one batched run per drive
+4. a candidate from which the local fit could not start (more than ``MAX_LEFT_OUT_FRACTION``
+   of the points in contact loss, or too few velocity points left) ranks after every other:
+   with few points it can explain them all in contact loss, leaving nothing to fit;
+5. velocities: the time-domain kernel, every candidate's points in one batched run per drive
    group (:meth:`labrig.fit.model.VelocityGroups.velocities_many`; in the multi-start, the
    Jacobian's motors share one run), with short windows (``FitOptions.search_settle_cycles``,
    ``search_measure_cycles``) and a coarser step (``SCAN_STEP_FACTOR``). With a Dask client the
@@ -47,7 +50,8 @@ from scipy.stats import qmc
 
 from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, amplitude_model_m
-from labrig.fit.problem import amplitude_selection
+from labrig.fit.problem import amplitude_selection, velocity_selection
+from labrig.fit.verdicts import MAX_LEFT_OUT_FRACTION
 
 __all__ = ["global_search", "candidate_costs", "refine_candidate", "scan_tolerance_m_s",
            "SEARCH_CAP", "SCAN_FLOOR", "SCAN_STEP_FACTOR"]
@@ -61,6 +65,8 @@ SCAN_FLOOR = 0.05
 #: accuracy factor of the scan's time step (``step_factor / w_max``, :mod:`labrig.physics.simulate`;
 #: 0.3 elsewhere): velocity Verlet is stable below 2, and the scan only ranks candidates
 SCAN_STEP_FACTOR = 1.0
+#: added to the scan cost of a candidate the local fit could not start from (:func:`_usable_first`)
+USABLE_PENALTY = 1e12
 #: rounds of the scan's gamma profile (item 2), each a batched run of the better half of the
 #: candidates (at least ``LATERAL_KEEP``) at their first cost
 LATERAL_ROUNDS = 2
@@ -264,6 +270,25 @@ def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], d
     return list(client.gather(futures))
 
 
+def _usable_first(par: Parametrisation, data: FitData, us: list[np.ndarray], costs: np.ndarray,
+                  n_dims: int, contact_margin: float) -> np.ndarray:
+    """``costs`` with ``USABLE_PENALTY`` added where the local fit could not start: more than
+    ``MAX_LEFT_OUT_FRACTION`` of the points outside the model's domain (contact loss, which the
+    scan simulates but the local fit leaves out), or no more velocity points in it than the
+    searched coordinates. Such a candidate can explain the data in contact loss alone, with
+    nothing left for the local fit."""
+    groups = VelocityGroups(data.velocity)
+    n = len(data.amplitude) + len(data.velocity)
+    out = np.array(costs, float)
+    for k, u in enumerate(us):
+        p = par.motor(u)
+        n_amp = amplitude_selection(p, data)[0].size
+        n_vel = velocity_selection(p, data, groups, contact_margin)[0].size
+        if n_vel <= n_dims or n - n_amp - n_vel > MAX_LEFT_OUT_FRACTION * n:
+            out[k] += USABLE_PENALTY
+    return out
+
+
 def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.ndarray,
                   opts: Any, spc: int, passes: list[dict], client: Any = None) -> np.ndarray:
     """Best candidate of the scan and multi-start (module docstring), as coordinates ``u``
@@ -287,6 +312,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             cands.append(u)
     costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds)
     n_eval = len(cands)
+    costs = _usable_first(par, data, profiled, costs, dims.size, float(opts.contact_margin))
     # multi-start: short local fits from the best distinct candidates
     order = np.argsort(costs)
     starts: list[np.ndarray] = []
@@ -298,6 +324,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             starts.append(profiled[k])
     ends = _refine_all(par, data, starts, dims, opts, spc, client)
     c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds)
+    c2 = _usable_first(par, data, p2, c2, dims.size, float(opts.contact_margin))
     costs = np.concatenate([costs, c2])
     profiled += p2
     k = int(np.argmin(costs))
