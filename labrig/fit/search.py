@@ -181,7 +181,8 @@ def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.nda
 
 
 def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.ndarray],
-             args: tuple, lateral_rounds: int, velocities: list[np.ndarray] | None
+             args: tuple[int, int, int], lateral_rounds: int,
+             velocities: list[np.ndarray] | None
              ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """:func:`candidate_costs` here, or in chunks on the workers of a Dask ``client``."""
     if client is None:
