@@ -90,7 +90,7 @@ class FitOptions:
     viscous: str = "auto"
     fixed: tuple[str, ...] = ()
     global_search: bool = True
-    search_points: int = 64
+    search_points: int = 32
     search_starts: int = 4
     search_refine_nfev: int = 10
     search_settle_cycles: int = 20
