@@ -179,18 +179,26 @@ def amplitude_model_m(p: MotorParams, amplitude: pd.DataFrame) -> np.ndarray:
     if len(amplitude) == 0:
         return np.zeros(0)
     f = amplitude["frequency_hz"].to_numpy(float)
+    if p.tilt_rad:  # the tilt's share of the foot motion (longitudinal.tilt_response)
+        return np.array([longitudinal.foot_response(p, drive_for(a, b, 0.0, 1))[0]
+                         for a, b in zip(f, amplitude["vpp_v"].to_numpy(float))])
     return _force_amplitude_n(p, amplitude["vpp_v"].to_numpy(float)) * _h1_abs(p, f)
 
 
 def contact_force_amplitude_n(p: MotorParams, frequency_hz, vpp_v) -> np.ndarray:
     """Amplitude (N) of the contact force's AC part in full contact at each (frequency, Vpp) of
     the symmetric drive: ``|k3 + i w c3| |Y1|`` (``dF = k3 |Y1|`` of notes section 3 plus the
-    contact damping's small share). The contact stays closed while the preload is above it;
+    contact damping's small share; with ``tilt_rad``, ``Y1`` is the normal penetration of the
+    forward drive, :func:`labrig.physics.longitudinal.normal_penetration_phasor_m`). The contact stays closed while the preload is above it;
     the normal dynamics do not depend on the tangential ones, so this decides it exactly."""
     f = np.atleast_1d(np.asarray(frequency_hz, float))
     vpp = np.broadcast_to(np.asarray(vpp_v, float), f.shape)
     w = 2.0 * math.pi * f
     k = np.abs(p.k3_n_per_m + 1j * w * p.contact_damping_n_s_per_m)
+    if p.tilt_rad:  # the normal penetration y1 + sin(tilt) x_tip, per (frequency, Vpp)
+        pen = np.array([abs(longitudinal.normal_penetration_phasor_m(p, drive_for(a, b, 0.0, 1)))
+                        for a, b in zip(f, vpp)])
+        return k * pen
     return k * _force_amplitude_n(p, np.asarray(vpp)) * _h1_abs(p, f)
 
 

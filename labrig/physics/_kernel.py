@@ -7,7 +7,7 @@ drive frequency and the start time only: each has its own motor (a row of the pa
 sub-stepping ``n_sub[b]``, ``hold[b]``; its result depends on its own inputs only, never on
 the rest of the batch or its order. State arrays are updated in place. All quantities SI.
 
-Adding a motor parameter: append a column constant (``P_NEW = 19``) and raise ``N_PARAMS`` by
+Adding a motor parameter: append a column constant (``P_NEW = 20``) and raise ``N_PARAMS`` by
 one, read ``par[b, P_NEW]`` into a local at the top of :func:`_trajectory` and use it, and fill
 the column in ``simulate._kernel_row`` (the one place that builds a row from a ``MotorParams``
 and a drive); no signature changes. Editing this file invalidates the numba cache (keyed on its
@@ -25,7 +25,9 @@ Per step (time ``t_i -> t_i + dt``):
        m2 y2'' = -F_ac(t) - k2 y2 + k1 (y1 - y2) - (C y')_2
 
    with the unilateral contact force (Eq. 12, notes section 3)
-   ``F_c = max(0, F0 + k3 y1 + c3 y1')`` while ``F0 + k3 y1 > 0``, else 0;
+   ``F_c = max(0, F0 + k3 y_n + c3 y_n')`` while ``F0 + k3 y_n > 0``, else 0, with the normal
+   penetration ``y_n = y1 + sin(tilt) x_tip`` (stator axis tilted against the mover's normal;
+   ``y_n = y1`` without tilt);
 2. tangential contact: spring of compliance ``c_x`` between the prescribed tip and the contact
    point, Coulomb friction ``mu F_c`` (Eq. 11) with exact stick by return mapping, viscous
    ``eps_c * slip`` in slip; the implicit (backward Euler) solution of the stick/slip step, with
@@ -72,13 +74,15 @@ P_EPS = 15  # viscous slip coefficient eps_c (N s/m)
 P_CX = 16  # tangential contact compliance c_x (m/N, 0 = rigid)
 P_MOVER_MASS = 17  # mover mass M (kg)
 P_F_RAIL = 18  # rail Coulomb friction (N)
+P_S_TILT = 19  # sin(tilt) of the stator axis against the mover's normal (0 = no tilt)
 #: number of columns of the parameter table
-N_PARAMS = 19
+N_PARAMS = 20
 
 
 @njit(cache=True)
 def _contact(f0, k3, c3, a1, u1):
-    """Unilateral contact force (N): ``max(0, F0 + k3 y1 + c3 y1')`` while ``F0 + k3 y1 > 0``."""
+    """Unilateral contact force (N): ``max(0, F0 + k3 y1 + c3 y1')`` while ``F0 + k3 y1 > 0``
+    (``y1``, ``y1'``: the normal penetration and its rate, the tilt term included)."""
     pen = f0 + k3 * a1
     if pen <= 0.0:
         return 0.0
@@ -88,10 +92,12 @@ def _contact(f0, k3, c3, a1, u1):
 
 @njit(cache=True)
 def _longitudinal(h, s, c, s_new, c_new, a1, a2, u1, u2, fc, f_amp, cpf, spf, inv_m1, inv_m2,
-                  k1, k2, k3, c11, c12, c21, c22, c3, f0):
+                  k1, k2, k3, c11, c12, c21, c22, c3, f0, tx, tv):
     """Longitudinal part of a step of ``h`` seconds from drive angle (s, c) to (s_new, c_new):
     velocity Verlet (kick-drift-kick), damping and contact damping at the half-step velocity
-    in the second force evaluation; returns the new ``(a1, a2, u1, u2, fc)``."""
+    in the second force evaluation; returns the new ``(a1, a2, u1, u2, fc)``. ``tx``, ``tv``:
+    the tilt's normal penetration ``sin(tilt) x_tip`` (m) and its rate (m/s) at the new angle,
+    both 0.0 without tilt."""
     fac = f_amp * (s * cpf + c * spf)
     spring = k1 * (a1 - a2)
     acc1 = (fac - spring - (c11 * u1 + c12 * u2) - (fc - f0)) * inv_m1
@@ -103,12 +109,17 @@ def _longitudinal(h, s, c, s_new, c_new, a1, a2, u1, u2, fc, f_amp, cpf, spf, in
     a2 += h * u2
     fac = f_amp * (s_new * cpf + c_new * spf)
     spring = k1 * (a1 - a2)
-    fc = _contact(f0, k3, c3, a1, u1)
+    if tx == 0.0 and tv == 0.0:
+        fc = _contact(f0, k3, c3, a1, u1)
+    else:
+        fc = _contact(f0, k3, c3, a1 + tx, u1 + tv)
     acc1 = (fac - spring - (c11 * u1 + c12 * u2) - (fc - f0)) * inv_m1
     acc2 = (-fac - k2 * a2 + spring - (c21 * u1 + c22 * u2)) * inv_m2
     u1 += hh * acc1
     u2 += hh * acc2
-    return a1, a2, u1, u2, _contact(f0, k3, c3, a1, u1)
+    if tx == 0.0 and tv == 0.0:
+        return a1, a2, u1, u2, _contact(f0, k3, c3, a1, u1)
+    return a1, a2, u1, u2, _contact(f0, k3, c3, a1 + tx, u1 + tv)
 
 
 @njit(cache=True)
@@ -185,6 +196,7 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
     cx = par[b, P_CX]
     mover_mass = par[b, P_MOVER_MASS]
     f_rail = par[b, P_F_RAIL]
+    s_tilt = par[b, P_S_TILT]
     wdt = omega * dt
     cd = math.cos(wdt)
     sd = math.sin(wdt)
@@ -194,6 +206,12 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
     spf = math.sin(phi_f)
     inv_m1 = 1.0 / m1
     inv_m2 = 1.0 / m2
+    # tilt: normal penetration sin(tilt) x_tip and its rate (amplitudes, m and m/s)
+    tilt = s_tilt != 0.0
+    tx_amp = s_tilt * x_amp
+    tv_amp = s_tilt * x_amp * omega
+    tx = 0.0
+    tv = 0.0
     h = dt / n_sub
     coarse = _step_constants(dt, mover_mass, cx, eps, f_rail)
     fine_c = _step_constants(h, mover_mass, cx, eps, f_rail)
@@ -212,16 +230,19 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
     tm = timer[b]
     s_fc = 0.0
     n_c = 0.0
-    # contact force of the current state
-    pen = f0 + k3 * a1
-    fc = 0.0
-    if pen > 0.0:
-        fc = pen + c3 * u1
-        if fc < 0.0:
-            fc = 0.0
     # sine / cosine of the drive angle at the current time
     s = math.sin(theta0)
     c = math.cos(theta0)
+    # contact force of the current state
+    if tilt:
+        tx = tx_amp * (s * cpx + c * spx)
+        tv = tv_amp * (c * cpx - s * spx)
+    pen = f0 + k3 * (a1 + tx)
+    fc = 0.0
+    if pen > 0.0:
+        fc = pen + c3 * (u1 + tv)
+        if fc < 0.0:
+            fc = 0.0
     since_reseed = 0
     since_rec = 0
     for i in range(n_steps):
@@ -237,9 +258,12 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
             c_new = c * cd - s * sd
         fine = tm > 0 and n_sub > 1
         if not fine:
+            if tilt:
+                tx = tx_amp * (s_new * cpx + c_new * spx)
+                tv = tv_amp * (c_new * cpx - s_new * spx)
             b1, b2, w1, w2, fc_new = _longitudinal(dt, s, c, s_new, c_new, a1, a2, u1, u2, fc,
                                                    f_amp, cpf, spf, inv_m1, inv_m2, k1, k2, k3,
-                                                   c11, c12, c21, c22, c3, f0)
+                                                   c11, c12, c21, c22, c3, f0, tx, tv)
             if n_sub == 1 or (fc_new > 0.0) == (fc > 0.0):
                 a1, a2, u1, u2, fc = b1, b2, w1, w2, fc_new
                 dx_tip = x_amp * ((s_new - s) * cpx + (c_new - c) * spx)
@@ -262,9 +286,12 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
                     sn = ss * cds + cc * sds
                     cn = cc * cds - ss * sds
                 was = fc > 0.0
+                if tilt:
+                    tx = tx_amp * (sn * cpx + cn * spx)
+                    tv = tv_amp * (cn * cpx - sn * spx)
                 a1, a2, u1, u2, fc = _longitudinal(h, ss, cc, sn, cn, a1, a2, u1, u2, fc,
                                                    f_amp, cpf, spf, inv_m1, inv_m2, k1, k2, k3,
-                                                   c11, c12, c21, c22, c3, f0)
+                                                   c11, c12, c21, c22, c3, f0, tx, tv)
                 dx_tip = x_amp * ((sn - ss) * cpx + (cn - cc) * spx)
                 f_t, x_m, v_m = _tangential(h, dx_tip, f_t, x_m, v_m, fc, mu, eps, cx, *fine_c,
                                             fl)

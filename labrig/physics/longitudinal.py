@@ -32,7 +32,7 @@ from labrig.physics.params import MotorParams
 __all__ = [
     "mass_matrix", "stiffness_matrix", "damping_matrix", "modes", "frequency_response",
     "foot_amplitude_closed_form", "static_offsets", "contact_force_amplitude_n", "foot_response",
-    "time_response", "amplitude_change_percent", "resonance_peak_hz",
+    "time_response", "tilt_response", "normal_penetration_phasor_m", "amplitude_change_percent", "resonance_peak_hz",
 ]
 
 _LOAD = np.array([1.0, -1.0])
@@ -116,21 +116,47 @@ def static_offsets(p: MotorParams, force_dc_n: float) -> tuple[float, float]:
     return force_dc_n * k2 / dprime, -force_dc_n * k3 / dprime
 
 
+def tilt_response(p: MotorParams, drive: StackDrive) -> tuple[np.ndarray, complex]:
+    """Full-contact response to a tilted stator axis (``tilt_rad``): ``(dY, P)``, the complex
+    amplitudes ``(dY1, dY2)`` (m) the tilt adds to foot and counterweight, and the tilt's own
+    normal penetration ``P = sin(tilt) X e^{i phi_x}`` (m, from the lateral tip motion). The
+    normal penetration is ``Y1 + dY1 + P`` (``Y1`` the response to the force); the contact
+    force ``(k3 + i w c3)(y1 + P)`` drives the foot, so ``(K - w^2 M + i w C) dY =
+    -(k3 + i w c3) P [1, 0]``. Zeros without tilt."""
+    if p.tilt_rad == 0.0:
+        return np.zeros(2, dtype=complex), 0j
+    tm = tip_motion(p, drive)
+    pen = math.sin(p.tilt_rad) * tm.lateral_amplitude_m * complex(np.exp(1j * tm.lateral_phase_rad))
+    w = drive.omega_rad_s
+    a = stiffness_matrix(p) - w ** 2 * mass_matrix(p) + 1j * w * damping_matrix(p, True)
+    rhs = np.array([-(p.k3_n_per_m + 1j * w * p.contact_damping_n_s_per_m) * pen, 0.0])
+    return np.linalg.solve(a, rhs), pen
+
+
 def _foot_phasor(p: MotorParams, drive: StackDrive) -> complex:
     tm = tip_motion(p, drive)
     y = frequency_response(p, drive.frequency_hz, 1.0)
-    return complex(y[0]) * tm.force_amplitude_n * np.exp(1j * tm.force_phase_rad)
+    y1 = complex(y[0]) * tm.force_amplitude_n * np.exp(1j * tm.force_phase_rad)
+    return y1 + complex(tilt_response(p, drive)[0][0]) if p.tilt_rad else y1
+
+
+def normal_penetration_phasor_m(p: MotorParams, drive: StackDrive) -> complex:
+    """Complex amplitude (m) of the full-contact normal penetration ``y1 + sin(tilt) x_tip``
+    (``Y1`` without tilt); the contact force's AC part is ``(k3 + i w c3)`` times it (Eq. 12)."""
+    y1 = _foot_phasor(p, drive)
+    return y1 + tilt_response(p, drive)[1] if p.tilt_rad else y1
 
 
 def contact_force_amplitude_n(p: MotorParams, drive: StackDrive) -> float:
     """Contact-force amplitude ``Delta F = k3 |Y1|`` (N) at the drive (notes section 3), ``Y1``
-    from the damped linear response to the drive's force amplitude."""
-    return p.k3_n_per_m * abs(_foot_phasor(p, drive))
+    from the damped linear response to the drive's force amplitude; with tilt, ``k3`` times
+    the amplitude of the normal penetration (:func:`normal_penetration_phasor_m`)."""
+    return p.k3_n_per_m * abs(normal_penetration_phasor_m(p, drive))
 
 
 def foot_response(p: MotorParams, drive: StackDrive) -> tuple[float, float]:
     """``(amplitude_m, phase_rad)`` of the foot, ``y1(t) = A sin(wt + phase)``; the phase includes
-    the force's own phase from the drive."""
+    the force's own phase from the drive (and the tilt's share, :func:`tilt_response`)."""
     y1 = _foot_phasor(p, drive)
     return abs(y1), float(np.angle(y1))
 
@@ -140,6 +166,8 @@ def time_response(p: MotorParams, drive: StackDrive, t_s) -> tuple[np.ndarray, n
     tm = tip_motion(p, drive)
     y = frequency_response(p, drive.frequency_hz, 1.0) * tm.force_amplitude_n \
         * np.exp(1j * tm.force_phase_rad)
+    if p.tilt_rad:
+        y = y + tilt_response(p, drive)[0]
     e = np.exp(1j * drive.omega_rad_s * np.asarray(t_s, dtype=float))
     return np.imag(y[0] * e), np.imag(y[1] * e)
 

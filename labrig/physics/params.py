@@ -62,6 +62,9 @@ class MotorParams:
                                              lo_open=True)
     contact_damping_n_s_per_m: float = _p(900.0, "N s/m", 0, INF,
                                           "normal contact damping (impact losses)")
+    tilt_rad: float = _p(0.0, "rad", -0.05, 0.05,
+                         "tilt of the stator axis against the mover's normal (assembly error): "
+                         "the normal penetration is y1 + sin(tilt) x_tip")
     # --- mover (notes section 5) ---
     mover_mass_kg: float = _p(0.5, "kg", 0, INF, "moving mass of the mover", lo_open=True)
     rail_friction_n: float = _p(0.0, "N", 0, INF, "Coulomb rail friction on the mover")

@@ -9,7 +9,14 @@ under the mean preload ``F0``, positive compressing the contact; only AC parts o
 
       m1 y1'' =  F_ac(t) - k1 (y1 - y2) - (C y')_1 - (F_c - F0)
       m2 y2'' = -F_ac(t) - k2 y2 + k1 (y1 - y2) - (C y')_2
-      F_c = max(0, F0 + k3 y1 + c3 y1')  while F0 + k3 y1 > 0, else 0   (c3: contact damping)
+      F_c = max(0, F0 + k3 y_n + c3 y_n')  while F0 + k3 y_n > 0, else 0   (c3: contact damping)
+
+  with the normal penetration ``y_n = y1 + sin(tilt) x_tip``: a stator axis tilted by
+  ``tilt_rad`` against the mover's normal (assembly error) turns the lateral tip motion partly
+  into normal motion, positive tilt pressing harder while the tip is forward of centre. Left
+  out, being of second order in the tilt or below 1e-3 of the terms kept: the tangential share
+  ``-sin(tilt) y1`` of the foot's motion, the friction's share ``sin(tilt) F_t`` along the
+  stator axis, ``cos(tilt) - 1`` on the lateral motion.
 
   ``F_ac(t) = F sin(wt + phi_F)`` from :func:`labrig.physics.kinematics.tip_motion`. In full
   contact this is exactly the linear model of :func:`longitudinal.frequency_response`.
@@ -301,6 +308,7 @@ def _kernel_row(p: MotorParams, drive: StackDrive) -> np.ndarray:
     row[K.P_CX] = 0.0 if math.isinf(kx) else 1.0 / kx
     row[K.P_MOVER_MASS] = p.mover_mass_kg
     row[K.P_F_RAIL] = p.rail_friction_n
+    row[K.P_S_TILT] = math.sin(p.tilt_rad)
     row.setflags(write=False)
     return row
 
@@ -524,17 +532,23 @@ def initial_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0,
     tm = tip_motion(params, drive)
     y = (longitudinal.frequency_response(params, drive.frequency_hz, tm.force_amplitude_n)
          * np.exp(1j * tm.force_phase_rad))
+    dy, pen = longitudinal.tilt_response(params, drive)
+    if params.tilt_rad:
+        y = y + dy
     e = np.exp(1j * _theta(drive, t_s))
     w = drive.omega_rad_s
     y1, y2 = float(np.imag(y[0] * e)), float(np.imag(y[1] * e))
     v1, v2 = float(np.imag(1j * w * y[0] * e)), float(np.imag(1j * w * y[1] * e))
+    # normal penetration and its rate (the tilt's share added, longitudinal.tilt_response)
+    yn = y1 + float(np.imag(pen * e)) if params.tilt_rad else y1
+    vn = v1 + float(np.imag(1j * w * pen * e)) if params.tilt_rad else v1
     if mover_velocity_m_s is None:
         vmax = w * tm.lateral_amplitude_m
         vm = np.clip(closed_form_velocity_m_s(params, drive, pre, lo), -vmax, vmax)
     else:
         vm = _batch_array("mover_velocity_m_s", parts[2], batch)
-    fc0 = np.maximum(0.0, pre + params.k3_n_per_m * y1 + params.contact_damping_n_s_per_m * v1)
-    fc0 = np.where(pre + params.k3_n_per_m * y1 > 0, fc0, 0.0)
+    fc0 = np.maximum(0.0, pre + params.k3_n_per_m * yn + params.contact_damping_n_s_per_m * vn)
+    fc0 = np.where(pre + params.k3_n_per_m * yn > 0, fc0, 0.0)
     lim = params.mu * fc0
     ft = np.clip(lo + params.rail_friction_n * np.sign(vm), -lim, lim)
     full = np.full(batch, 1.0)

@@ -40,7 +40,7 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from labrig.physics.kinematics import StackDrive, tip_motion
-from labrig.physics.longitudinal import frequency_response
+from labrig.physics.longitudinal import frequency_response, normal_penetration_phasor_m
 from labrig.physics.params import MotorParams
 
 __all__ = [
@@ -290,11 +290,16 @@ def operating_point(params: MotorParams, drive: StackDrive, preload_n: float
     """``omega``, ``x_P`` (kinematics, Eq. 1), the signed contact-force amplitude
     ``dF = |k3 + i w c3| |Y1|`` and its phase to the tip velocity (damped longitudinal model,
     Eqs. 5-8; the contact force's AC part is ``(k3 + i w c3) Y1``, Eq. 12 with contact
-    damping), with the motor's mu and eps_c."""
+    damping; with a tilted stator ``Y1`` is the normal penetration
+    :func:`~labrig.physics.longitudinal.normal_penetration_phasor_m`), with the motor's mu and
+    eps_c."""
     tm = tip_motion(params, drive)
-    y1 = complex(frequency_response(params, drive.frequency_hz, 1.0)[0]) \
-        * tm.force_amplitude_n * np.exp(1j * tm.force_phase_rad) \
-        * (params.k3_n_per_m + 1j * drive.omega_rad_s * params.contact_damping_n_s_per_m)
+    kc = params.k3_n_per_m + 1j * drive.omega_rad_s * params.contact_damping_n_s_per_m
+    if params.tilt_rad:  # the normal penetration y1 + sin(tilt) x_tip (longitudinal.py)
+        y1 = normal_penetration_phasor_m(params, drive) * kc
+    else:
+        y1 = complex(frequency_response(params, drive.frequency_hz, 1.0)[0]) \
+            * tm.force_amplitude_n * np.exp(1j * tm.force_phase_rad) * kc
     df = abs(y1)
     if df > 0 and tm.lateral_amplitude_m > 0:
         d = float(np.angle(y1)) - (tm.lateral_phase_rad + math.pi / 2)
