@@ -35,6 +35,12 @@ CASES = [  # (motor, drive, preload N); contact loss below dF (3.8 N paper, 4.6 
 
 @pytest.mark.parametrize("params, drive, preload", CASES)
 def test_halving_the_step_and_doubling_the_settling_leave_the_velocity(params, drive, preload):
+    assert_converged(params, drive, preload)
+
+
+def assert_converged(params, drive, preload: float) -> None:
+    """The refined run (twice the steps per cycle, twice the settling) agrees with the default
+    one: 0.5 % in full contact, 2 % in contact loss, two standard errors where erratic."""
     a = S.steady_state(params, drive, preload)
     assert a.settled[0]
     b = S.steady_state(params, drive, preload, steps_per_cycle=2 * a.steps_per_cycle,
