@@ -2,7 +2,8 @@
 allow to differ from `paper` (contact-force amplitude via the force gain, friction coefficient,
 rail friction, contact damping), each candidate scored against the paper's measurements
 (Fig. 18: fastest ~2.5 mm/s near 4 N, slower below 2.5 N, ~0 above 10 N; Fig. 20: stall
-~0.5 N at 4 N) with the converged simulator. The same grid as data/sweeps/bench-search.toml.
+~0.5 N at 4 N) with the converged simulator. The grids: data/sweeps/bench-search*.toml (any
+motor field may be an input, e.g. tilt_rad in bench-search-tilt.toml).
 
 Usage: .venv/bin/python tools/bench_search.py [--spec SPEC] [--out docs/bench-search.csv]
 (SPEC in the `labrig sweep` format; its [inputs] are explicit `values` lists.)
@@ -78,6 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         st = stall_n(p, drive)
         row = dict(zip(names, values)) | {f"v_{f:g}n_mm_s": float(x) for f, x in zip(PRELOADS_N, v)}
         row |= {"stall_4n_n": st, "score": score(v, st)}
+        # the measurement's spread (standard error of the mean, window to window) and how many
+        # preloads did not pass the stationarity test within the cap
+        row |= {f"se_{f:g}n_mm_s": float(x) * 1e3 for f, x in zip(PRELOADS_N,
+                                                                   ss.standard_error_m_s)}
+        row |= {"unsettled": int(np.sum(~ss.settled))}
         rows.append(row)
         print(" ".join(f"{k}={row[k]:.4g}" for k in row), flush=True)
     rows.sort(key=lambda r: r["score"])

@@ -28,8 +28,8 @@ Per step (time ``t_i -> t_i + dt``):
    ``F_c = max(0, F0 + k3 y_n + c3 y_n')`` while ``F0 + k3 y_n > 0``, else 0, with the normal
    penetration ``y_n = y1 + sin(tilt) x_tip`` (stator axis tilted against the mover's normal;
    ``y_n = y1`` without tilt);
-2. tangential contact: spring of compliance ``c_x`` between the prescribed tip and the contact
-   point, Coulomb friction ``mu F_c`` (Eq. 11) with exact stick by return mapping, viscous
+2. tangential contact: spring of compliance ``c_x`` between the prescribed tip (moving by
+   ``x_tip - sin(tilt) y1`` along the mover) and the contact point, Coulomb friction ``mu F_c`` (Eq. 11) with exact stick by return mapping, viscous
    ``eps_c * slip`` in slip; the implicit (backward Euler) solution of the stick/slip step, with
    the friction limit from the new normal force and the tip velocity taken as its mean over the
    step, ``v_tip = (x_tip(t_i + dt) - x_tip(t_i)) / dt`` (the tip displacement is then exact:
@@ -265,8 +265,10 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
                                                    f_amp, cpf, spf, inv_m1, inv_m2, k1, k2, k3,
                                                    c11, c12, c21, c22, c3, f0, tx, tv)
             if n_sub == 1 or (fc_new > 0.0) == (fc > 0.0):
-                a1, a2, u1, u2, fc = b1, b2, w1, w2, fc_new
                 dx_tip = x_amp * ((s_new - s) * cpx + (c_new - c) * spx)
+                if tilt:  # tangential share of the foot's normal motion
+                    dx_tip -= s_tilt * (b1 - a1)
+                a1, a2, u1, u2, fc = b1, b2, w1, w2, fc_new
                 f_t, x_m, v_m = _tangential(dt, dx_tip, f_t, x_m, v_m, fc, mu, eps, cx,
                                             *coarse, fl)
                 if fc > 0.0:
@@ -289,10 +291,13 @@ def _trajectory(b, theta0, omega, dts, steps, subs, holds, par, preload, load,
                 if tilt:
                     tx = tx_amp * (sn * cpx + cn * spx)
                     tv = tv_amp * (cn * cpx - sn * spx)
+                a_old = a1
                 a1, a2, u1, u2, fc = _longitudinal(h, ss, cc, sn, cn, a1, a2, u1, u2, fc,
                                                    f_amp, cpf, spf, inv_m1, inv_m2, k1, k2, k3,
                                                    c11, c12, c21, c22, c3, f0, tx, tv)
                 dx_tip = x_amp * ((sn - ss) * cpx + (cn - cc) * spx)
+                if tilt:
+                    dx_tip -= s_tilt * (a1 - a_old)
                 f_t, x_m, v_m = _tangential(h, dx_tip, f_t, x_m, v_m, fc, mu, eps, cx, *fine_c,
                                             fl)
                 if (fc > 0.0) != was:

@@ -13,10 +13,10 @@ under the mean preload ``F0``, positive compressing the contact; only AC parts o
 
   with the normal penetration ``y_n = y1 + sin(tilt) x_tip``: a stator axis tilted by
   ``tilt_rad`` against the mover's normal (assembly error) turns the lateral tip motion partly
-  into normal motion, positive tilt pressing harder while the tip is forward of centre. Left
-  out, being of second order in the tilt or below 1e-3 of the terms kept: the tangential share
-  ``-sin(tilt) y1`` of the foot's motion, the friction's share ``sin(tilt) F_t`` along the
-  stator axis, ``cos(tilt) - 1`` on the lateral motion.
+  into normal motion, positive tilt pressing harder while the tip is forward of centre; the
+  tip's motion along the mover is ``x_tip - sin(tilt) y1``. Left out: ``cos(tilt) - 1``
+  (second order) and the friction's share ``sin(tilt) F_t`` of the force along the stator
+  axis (at most ``mu |sin(tilt)|`` of the normal force: 1.5 % at the 0.05 rad range limit).
 
   ``F_ac(t) = F sin(wt + phi_F)`` from :func:`labrig.physics.kinematics.tip_motion`. In full
   contact this is exactly the linear model of :func:`longitudinal.frequency_response`.

@@ -40,7 +40,8 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from labrig.physics.kinematics import StackDrive, tip_motion
-from labrig.physics.longitudinal import frequency_response, normal_penetration_phasor_m
+from labrig.physics.longitudinal import (foot_response, frequency_response,
+                                         normal_penetration_phasor_m)
 from labrig.physics.params import MotorParams
 
 __all__ = [
@@ -291,24 +292,31 @@ def operating_point(params: MotorParams, drive: StackDrive, preload_n: float
     ``dF = |k3 + i w c3| |Y1|`` and its phase to the tip velocity (damped longitudinal model,
     Eqs. 5-8; the contact force's AC part is ``(k3 + i w c3) Y1``, Eq. 12 with contact
     damping; with a tilted stator ``Y1`` is the normal penetration
-    :func:`~labrig.physics.longitudinal.normal_penetration_phasor_m`), with the motor's mu and
+    :func:`~labrig.physics.longitudinal.normal_penetration_phasor_m` and ``x_P`` the amplitude
+    of the tip's motion along the mover, ``x_tip - sin(tilt) y1``), with the motor's mu and
     eps_c."""
     tm = tip_motion(params, drive)
     kc = params.k3_n_per_m + 1j * drive.omega_rad_s * params.contact_damping_n_s_per_m
+    x_p, x_phase = tm.lateral_amplitude_m, tm.lateral_phase_rad
     if params.tilt_rad:  # the normal penetration y1 + sin(tilt) x_tip (longitudinal.py)
         y1 = normal_penetration_phasor_m(params, drive) * kc
+        # the tip's motion along the mover, x_tip - sin(tilt) y1
+        foot_m, foot_rad = foot_response(params, drive)
+        xt = (x_p * np.exp(1j * x_phase)
+              - math.sin(params.tilt_rad) * foot_m * np.exp(1j * foot_rad))
+        x_p, x_phase = abs(xt), float(np.angle(xt))
     else:
         y1 = complex(frequency_response(params, drive.frequency_hz, 1.0)[0]) \
             * tm.force_amplitude_n * np.exp(1j * tm.force_phase_rad) * kc
     df = abs(y1)
-    if df > 0 and tm.lateral_amplitude_m > 0:
-        d = float(np.angle(y1)) - (tm.lateral_phase_rad + math.pi / 2)
+    if df > 0 and x_p > 0:
+        d = float(np.angle(y1)) - (x_phase + math.pi / 2)
         phase = math.atan2(math.sin(d), math.cos(d))
     else:
         phase = 0.0
     c = math.cos(phase)
     signed = df if c > 1e-12 else (-df if c < -1e-12 else 0.0)
-    op = MotorOperatingPoint(drive.omega_rad_s, tm.lateral_amplitude_m, float(preload_n), signed,
+    op = MotorOperatingPoint(drive.omega_rad_s, x_p, float(preload_n), signed,
                              params.mu, params.viscous_n_s_per_m, phase)
     _check(op.omega_rad_s, op.x_p_m, op.preload_n, op.delta_f_n, op.mu, op.eps_c_n_s_per_m)
     return op
