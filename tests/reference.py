@@ -45,7 +45,9 @@ def solve_ivp_reference(params: MotorParams, drive: StackDrive, preload_n: float
     ``F_t' = k_x (v_tip - v_m - u)`` with the slip ``u`` solving
     ``mu F_c tanh(u / v_s) + eps_c u = F_t`` (Newton); separated contact relaxes the spring at the
     rate ``k_x / eps_c``, which is stiff: use ``method="LSODA"`` or ``"Radau"`` there.
-    Rail friction is regularised the same way. Starts from ``state`` (batch 1) or
+    Rail friction is regularised the same way. A tilt (``tilt_rad``) enters as in the kernel:
+    normal penetration ``y1 + sin(tilt) x_tip``, tip velocity along the mover
+    ``v_tip - sin(tilt) y1'``. Starts from ``state`` (batch 1) or
     :func:`initial_state`.
     """
     from scipy.integrate import solve_ivp
@@ -73,9 +75,12 @@ def solve_ivp_reference(params: MotorParams, drive: StackDrive, preload_n: float
     X, phx, F, phf = tm.lateral_amplitude_m, tm.lateral_phase_rad, tm.force_amplitude_n, \
         tm.force_phase_rad
 
-    def contact(y1, v1):
-        pen = f0 + k3 * y1
-        return max(0.0, pen + c3 * v1) if pen > 0 else 0.0
+    st = math.sin(p.tilt_rad)  # tilt: normal penetration y1 + st x_tip, tangential x_tip - st y1
+
+    def contact(y1, v1, t):
+        yn = y1 + st * X * math.sin(w * t + phx)
+        pen = f0 + k3 * yn
+        return max(0.0, pen + c3 * (v1 + st * w * X * math.cos(w * t + phx))) if pen > 0 else 0.0
 
     def slip_of(ft, fc):
         """Solve mu fc tanh(u/vs) + eps u = ft for u (monotone; Newton with bisection guard)."""
@@ -100,9 +105,9 @@ def solve_ivp_reference(params: MotorParams, drive: StackDrive, preload_n: float
 
     def rhs(t, s):
         y1, y2, v1, v2 = s[0], s[1], s[2], s[3]
-        fc = contact(y1, v1)
+        fc = contact(y1, v1, t)
         fac = F * math.sin(w * t + phf)
-        vtip = w * X * math.cos(w * t + phx)
+        vtip = w * X * math.cos(w * t + phx) - st * v1
         if rigid:
             vm = s[5]
             slip = vtip - vm
@@ -138,7 +143,7 @@ def solve_ivp_reference(params: MotorParams, drive: StackDrive, preload_n: float
     if not sol.success:
         raise RuntimeError(f"solve_ivp failed: {sol.message}")
     y1 = sol.y[0]
-    fc = np.array([contact(a, b) for a, b in zip(sol.y[0], sol.y[2])])
+    fc = np.array([contact(a, b, t) for a, b, t in zip(sol.y[0], sol.y[2], sol.t)])
     xm = sol.y[-2]
     vm = sol.y[-1]
     return ReferenceResult(sol.t, y1, fc, xm, vm, int(sol.nfev),

@@ -1,8 +1,10 @@
 """A stator axis tilted against the mover's normal (``MotorParams.tilt_rad``, the paper's
-"assembly error"): the normal penetration becomes ``y1 + sin(tilt) x_tip``. Tilt 0 is the old
-model bit for bit; in full contact the time domain agrees with the closed form (contact-force
-phasor from :func:`labrig.physics.longitudinal.tilt_response`, exact-phase quadrature); the
-simulator stays converged with tilt."""
+"assembly error"): the normal penetration becomes ``y1 + sin(tilt) x_tip``, the tip's motion
+along the mover ``x_tip - sin(tilt) y1``. Tilt 0 is the old model bit for bit; in full contact
+the time domain agrees with the closed form (contact-force phasor from
+:func:`labrig.physics.longitudinal.tilt_response`, exact-phase quadrature), in contact loss
+with scipy's adaptive integration (tests/reference.py); the simulator stays converged with
+tilt."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from labrig.physics import load_motor, longitudinal, thrust
 from labrig.physics import simulate as S
 from labrig.physics.kinematics import StackDrive
 
+from reference import solve_ivp_reference
 from test_simulate_convergence import assert_converged
 
 PAPER = load_motor("paper")
@@ -97,3 +100,24 @@ def test_tilted_full_contact_matches_the_exact_phase_closed_form(tilt):
 ])
 def test_tilted_simulation_is_converged(params, preload):
     assert_converged(params, DRIVE, preload)
+
+
+def test_tilted_hammering_agrees_with_the_solve_ivp_reference():
+    """Contact loss at 2 N (the foot in contact 31 % of the cycle), tilt -0.05 rad, rigid
+    tangential contact, 0.1 kg mover: 2 ms from a hammering state against scipy's adaptive
+    integration of the same equations. The untilted motor from the same state moves 4.7 %
+    faster, so the check sees the tilt."""
+    p = PAPER.replace(tangential_stiffness_n_per_m=math.inf, mover_mass_kg=0.1, tilt_rad=-0.05)
+    st = S.initial_state(p, DRIVE, 2.0, mover_velocity_m_s=0.0)
+    st, _ = S.advance(p, DRIVE, st, 0.02, preload_n=2.0)
+    duration = 2e-3
+    ref = solve_ivp_reference(p, DRIVE, 2.0, 0.0, duration, state=st, n_samples=41)
+    new, tr = S.advance(p, DRIVE, st, duration, preload_n=2.0, record_stride=1)
+    assert 0.1 < np.mean(tr.normal_force_n > 0) < 0.9
+    v = (new.mover_x_m[0] - st.mover_x_m[0]) / duration
+    assert v == pytest.approx(ref.mean_velocity_m_s, rel=0.005)
+    y1 = np.interp(ref.t_s[1:], tr.t_s, tr.tip_y_m[0])
+    np.testing.assert_allclose(y1, ref.y1_m[1:], atol=0.01 * np.max(np.abs(tr.tip_y_m[0])))
+    untilted, _ = S.advance(p.replace(tilt_rad=0.0), DRIVE, st, duration, preload_n=2.0)
+    v0 = (untilted.mover_x_m[0] - st.mover_x_m[0]) / duration
+    assert abs(v0 - v) > 0.03 * abs(v)
