@@ -189,8 +189,9 @@ def contact_force_amplitude_n(p: MotorParams, frequency_hz, vpp_v) -> np.ndarray
     """Amplitude (N) of the contact force's AC part in full contact at each (frequency, Vpp) of
     the symmetric drive: ``|k3 + i w c3| |Y1|`` (``dF = k3 |Y1|`` of notes section 3 plus the
     contact damping's small share; with ``tilt_rad``, ``Y1`` is the normal penetration of the
-    forward drive, :func:`labrig.physics.longitudinal.normal_penetration_phasor_m`). The contact stays closed while the preload is above it;
-    the normal dynamics do not depend on the tangential ones, so this decides it exactly."""
+    forward drive, :func:`labrig.physics.longitudinal.normal_penetration_phasor_m`). The
+    contact stays closed while the preload is above it; the normal dynamics do not depend on
+    the tangential ones, so this decides it exactly."""
     f = np.atleast_1d(np.asarray(frequency_hz, float))
     vpp = np.broadcast_to(np.asarray(vpp_v, float), f.shape)
     w = 2.0 * math.pi * f

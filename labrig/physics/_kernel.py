@@ -29,11 +29,12 @@ Per step (time ``t_i -> t_i + dt``):
    penetration ``y_n = y1 + sin(tilt) x_tip`` (stator axis tilted against the mover's normal;
    ``y_n = y1`` without tilt);
 2. tangential contact: spring of compliance ``c_x`` between the prescribed tip (moving by
-   ``x_tip - sin(tilt) y1`` along the mover) and the contact point, Coulomb friction ``mu F_c`` (Eq. 11) with exact stick by return mapping, viscous
-   ``eps_c * slip`` in slip; the implicit (backward Euler) solution of the stick/slip step, with
-   the friction limit from the new normal force and the tip velocity taken as its mean over the
-   step, ``v_tip = (x_tip(t_i + dt) - x_tip(t_i)) / dt`` (the tip displacement is then exact:
-   this converges much faster with a compliant contact than the end-of-step velocity);
+   ``x_tip - sin(tilt) y1`` along the mover) and the contact point, Coulomb friction
+   ``mu F_c`` (Eq. 11) with exact stick by return mapping, viscous ``eps_c * slip`` in slip;
+   the implicit (backward Euler) solution of the stick/slip step, with the friction limit from
+   the new normal force and the tip velocity taken as its mean over the step,
+   ``v_tip = (x_tip(t_i + dt) - x_tip(t_i)) / dt`` (the tip displacement is then exact: this
+   converges much faster with a compliant contact than the end-of-step velocity);
 3. mover: ``M v' = F_t - F_L - rail``, rail Coulomb friction applied implicitly (it can stop the
    mover but never reverses it); ``x_m += dt v_m`` with the new velocity.
 

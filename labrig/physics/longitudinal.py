@@ -32,7 +32,8 @@ from labrig.physics.params import MotorParams
 __all__ = [
     "mass_matrix", "stiffness_matrix", "damping_matrix", "modes", "frequency_response",
     "foot_amplitude_closed_form", "static_offsets", "contact_force_amplitude_n", "foot_response",
-    "time_response", "tilt_response", "normal_penetration_phasor_m", "amplitude_change_percent", "resonance_peak_hz",
+    "time_response", "tilt_response", "normal_penetration_phasor_m", "amplitude_change_percent",
+    "resonance_peak_hz",
 ]
 
 _LOAD = np.array([1.0, -1.0])
@@ -126,7 +127,8 @@ def tilt_response(p: MotorParams, drive: StackDrive) -> tuple[np.ndarray, comple
     if p.tilt_rad == 0.0:
         return np.zeros(2, dtype=complex), 0j
     tm = tip_motion(p, drive)
-    pen = math.sin(p.tilt_rad) * tm.lateral_amplitude_m * complex(np.exp(1j * tm.lateral_phase_rad))
+    pen = (math.sin(p.tilt_rad) * tm.lateral_amplitude_m
+           * complex(np.exp(1j * tm.lateral_phase_rad)))
     w = drive.omega_rad_s
     a = stiffness_matrix(p) - w ** 2 * mass_matrix(p) + 1j * w * damping_matrix(p, True)
     rhs = np.array([-(p.k3_n_per_m + 1j * w * p.contact_damping_n_s_per_m) * pen, 0.0])
