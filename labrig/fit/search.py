@@ -15,8 +15,9 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    linear in it, so its weighted least-squares value is one division) and gamma (the lateral
    amplitude, which scales the velocities: not linearly, the tangential compliance takes a
    share of the tip's travel, so ``LATERAL_ROUNDS`` secant rounds in ``ln gamma``, each a batched
-   run of the better half of the candidates at their nominal gamma). With gamma profiled, 64 Sobol points cover the k3-mu plane about
-   as densely as 512 cover the three coordinates;
+   run of the better half of the candidates at their nominal gamma). With gamma profiled, the
+   Sobol set covers the k3-mu plane only (``FitOptions.search_points``, default 32: as dense
+   per coordinate as 180 points over all three);
 3. every velocity point is simulated at every candidate (the time-domain model covers contact
    loss, so which points separate follows each candidate's own parameters). The cost is a
    chi-squared whose velocity tolerance has a floor, ``sigma_v + 2 % |v| + SCAN_FLOOR v_rms``
