@@ -23,9 +23,8 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    chi-squared whose velocity tolerance has a floor, ``sigma_v + 2 % |v| + SCAN_FLOOR v_rms``
    (``v_rms`` the rms measured velocity): with the measurement errors alone (a few um/s against
    mm/s) every candidate off the truth's narrow valley misses every point by hundreds of sigma,
-   and a cost truncated per point is flat there (on a bench campaign 512 Sobol points ranked
-   the truth's neighbours 73rd and below); the floored cost falls smoothly towards the valley
-   (the same neighbours ranked 5th-13th). The amplitude points keep their own errors, each
+   and a cost truncated per point is flat there; the floored cost falls smoothly towards the
+   valley. The amplitude points keep their own errors, each
    squared residual truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
    weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
 4. a candidate from which the local fit could not start (more than ``MAX_LEFT_OUT_FRACTION``
