@@ -23,6 +23,7 @@ import pytest
 from labrig import store
 from labrig.bench.file import load_bench
 from labrig.cli import main
+from sweep_process import start_sweep, wait_for_chunks
 
 
 def _archive(path: Path) -> Path:
@@ -500,17 +501,9 @@ def test_ctrl_c_in_the_middle_of_a_sweep_exit_130_incomplete_no_traceback(tmp_pa
     spec = tmp_path / "slow.toml"
     spec.write_text(SLOW_SWEEP)
     out = tmp_path / "slow.h5"
-    proc = subprocess.Popen([sys.executable, "-m", "labrig", "sweep", str(spec), "--out",
-                             str(out), "--workers", "1", "--progress", "lines", "--no-dashboard"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc = start_sweep(spec, out)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            assert line, "the sweep ended before reporting a chunk"
-            if "chunk" in line and "done" in line:
-                break
+        assert wait_for_chunks(proc, 1), "the sweep ended before reporting a chunk"
         os.killpg(proc.pid, signal.SIGINT)  # as the terminal does
         err = proc.stderr.read()
         assert proc.wait(timeout=60) == 130, err

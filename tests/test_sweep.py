@@ -6,9 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -22,6 +19,7 @@ from labrig.physics.kinematics import StackDrive
 from labrig.physics.params import MotorParams, load_motor
 from labrig.sweep.spec import load_spec, parse_spec
 from labrig.sweep.task import stall_and_power
+from sweep_process import start_sweep, wait_for_chunks
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -249,22 +247,9 @@ def test_resume_after_sigkill_keeps_finished_chunks(tmp_path, client):
             .replace('name = "tiny"', 'name = "killed"'))
     path = write(tmp_path, text)
     out = tmp_path / "killed.h5"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "labrig.cli", "sweep", str(path), "--out", str(out),
-         "--workers", "1", "--progress", "lines", "--no-dashboard"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        cwd=ROOT)
-    lines = []
+    proc = start_sweep(path, out)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            if "chunk" in line and "done" in line:
-                lines.append(line)
-                if len(lines) == 2:
-                    break
+        lines = wait_for_chunks(proc, 2)
         assert len(lines) == 2, f"sweep did not report 2 chunks: {lines}"
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep process and its cluster
@@ -306,18 +291,9 @@ def test_sigterm_marks_incomplete_exit_143_and_resume_matches_uninterrupted(tmp_
             .replace('name = "tiny"', 'name = "termed"'))
     path = write(tmp_path, text)
     out = tmp_path / "termed.h5"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "labrig.cli", "sweep", str(path), "--out", str(out),
-         "--workers", "1", "--progress", "lines", "--no-dashboard"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        cwd=ROOT)
+    proc = start_sweep(path, out)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            assert line, "the sweep ended before reporting a chunk"
-            if "chunk" in line and "done" in line:
-                break
+        assert wait_for_chunks(proc, 1), "the sweep ended before reporting a chunk"
         with h5py.File(out, "r", locking=False) as f:  # the first chunk is stored and flagged
             assert int(f["sweeps/termed/chunks/done"][...].sum()) >= 1
         proc.send_signal(signal.SIGTERM)

@@ -17,7 +17,6 @@ import argparse
 import json
 import logging
 import sys
-from typing import Any
 
 from labrig.commands import plain
 from labrig.run.protocol import fit_protocols
@@ -53,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_fit(args: argparse.Namespace) -> int:
     from labrig.fit import FitFailedError, fit_archive
+    from labrig.sweep.run import scheduler_client
 
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("labrig fit: %(message)s"))
@@ -60,7 +60,7 @@ def run_fit(args: argparse.Namespace) -> int:
     logger.addHandler(handler)
     level = logger.level
     logger.setLevel(logging.INFO if args.verbose else logging.ERROR)
-    client = _client(args.scheduler)
+    client = scheduler_client(args.scheduler) if args.scheduler else None
     try:
         result = fit_archive(args.file, runs=args.runs, motor=args.motor,
                              write=not args.no_write, name=args.name,
@@ -86,15 +86,3 @@ def run_fit(args: argparse.Namespace) -> int:
         print(f"stored as fits/{info['fit_name']} in {args.file}")
     return 0
 
-
-def _client(scheduler: str | None) -> Any:
-    """A ``dask.distributed`` client of ``scheduler`` (None: no client)."""
-    if not scheduler:
-        return None
-    from dask.distributed import Client
-
-    try:
-        return Client(scheduler, timeout="20s")
-    except (OSError, TimeoutError) as exc:
-        raise ConnectionError(f"--scheduler: can't reach the Dask scheduler at {scheduler}: "
-                              f"{exc}") from None

@@ -117,15 +117,23 @@ def _check(spec: SweepSpec, archive: store.Archive, resume: bool) -> None:
                              "sweep.name)")
 
 
+def scheduler_client(address: str) -> Any:
+    """A ``dask.distributed`` client of the scheduler at ``address`` (``ConnectionError``
+    naming it when it can't be reached within 20 s)."""
+    from dask.distributed import Client
+
+    try:
+        return Client(address, timeout="20s")
+    except (OSError, TimeoutError) as exc:
+        raise ConnectionError(f"can't reach the Dask scheduler at {address}: {exc}") from None
+
+
 def _connect(scheduler: str | None, workers: int | None, dashboard: bool) -> tuple[Any, Any]:
     """``(client, cluster or None)``: a client of ``scheduler``, else of a new LocalCluster."""
     from dask.distributed import Client
 
     if scheduler:
-        try:
-            return Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError) as exc:
-            raise ConnectionError(f"can't reach the Dask scheduler at {scheduler}: {exc}") from None
+        return scheduler_client(scheduler), None
     cluster = local_cluster(workers or os.cpu_count() or 1, dashboard)
     client = None
     try:

@@ -1,0 +1,35 @@
+"""A `labrig sweep` run in a subprocess of its own session (so a signal can reach its whole
+process group, Dask workers included), read until it reports finished chunks; shared by the
+signal tests of tests/test_sweep.py and tests/test_errors.py."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def start_sweep(spec: Path, out: Path) -> subprocess.Popen:
+    """``labrig sweep SPEC --out OUT`` on one worker, progress as lines on stderr (a pipe)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "labrig", "sweep", str(spec), "--out", str(out), "--workers", "1",
+         "--progress", "lines", "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        cwd=ROOT)
+
+
+def wait_for_chunks(proc: subprocess.Popen, n: int, timeout_s: float = 120.0) -> list[str]:
+    """The sweep's first ``n`` "chunk ... done" progress lines, fewer if its stderr ends or
+    ``timeout_s`` passes first."""
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while len(lines) < n and time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        if "chunk" in line and "done" in line:
+            lines.append(line)
+    return lines
