@@ -217,17 +217,11 @@ def steady_velocity_m_s(p: MotorParams, drive: StackDrive, preload_n, load_n, st
     measured velocity instead (fixed data, so the model stays a deterministic function of the
     parameters), which also leaves less to settle. ``step_factor``: accuracy factor of the
     step bound (:func:`~labrig.physics.simulate.time_step_s`)."""
-    period = 1.0 / drive.frequency_hz
-    state = simulate.initial_state(p, drive, preload_n, load_n, mover_velocity_m_s=start_m_s)
-    if settle_cycles:
-        state, _ = simulate.advance(p, drive, state, settle_cycles * period,
-                                    preload_n=preload_n, load_n=load_n,
-                                    steps_per_cycle=steps_per_cycle, step_factor=step_factor)
-    x0 = state.mover_x_m.copy()
-    state, _ = simulate.advance(p, drive, state, measure_cycles * period, preload_n=preload_n,
-                                load_n=load_n, steps_per_cycle=steps_per_cycle,
-                                step_factor=step_factor)
-    return (state.mover_x_m - x0) / (measure_cycles * period)
+    batch = np.broadcast(np.atleast_1d(preload_n), np.atleast_1d(load_n),
+                         np.atleast_1d(start_m_s)).size
+    return steady_velocity_many([p] * batch, drive, preload_n, load_n, start_m_s,
+                                settle_cycles=settle_cycles, measure_cycles=measure_cycles,
+                                steps_per_cycle=steps_per_cycle, step_factor=step_factor)
 
 
 def steady_velocity_many(ps: Sequence[MotorParams], drive: StackDrive, preload_n, load_n,
@@ -327,31 +321,8 @@ class VelocityGroups:
         of the step bound (:func:`labrig.physics.simulate.time_step_s`)."""
         if variants is None:
             variants = [(self.preload_n, self.load_n)]
-        n = len(self.table)
-        outs = [np.full(n, np.nan) for _ in variants]
-        for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
-            parts = []
-            for var in variants:
-                r = var[2] if len(var) > 2 else rows
-                parts.append(idx_g if r is None else idx_g[np.isin(idx_g, r)])
-            if sum(a.size for a in parts) == 0:
-                continue
-            pre = np.concatenate([np.asarray(var[0], float)[a] for var, a in zip(variants, parts)])
-            lo = np.concatenate([np.asarray(var[1], float)[a] for var, a in zip(variants, parts)])
-            start = np.concatenate([self.start_m_s[a] for a in parts])
-            v = steady_velocity_m_s(p, drive, np.maximum(pre, 0.0), lo, start,
-                                    settle_cycles=settings.settle_cycles[g],
-                                    measure_cycles=(measure_cycles or settings.measure_cycles
-                                                    or self.windows[g]),
-                                    steps_per_cycle=settings.steps_per_cycle,
-                                    step_factor=step_factor)
-            self.calls += 1
-            self.trajectories += int(pre.size)
-            k0 = 0
-            for k, a in enumerate(parts):
-                outs[k][a] = v[k0:k0 + a.size]
-                k0 += a.size
-        return outs
+        return self._grouped([(p, var[0], var[1], var[2] if len(var) > 2 else rows)
+                              for var in variants], settings, measure_cycles, step_factor)
 
     def velocities_many(self, ps: Sequence[MotorParams], settings: SimSettings, rows=None,
                         measure_cycles: int | None = None,
@@ -362,28 +333,36 @@ class VelocityGroups:
         segment, each motor at its own step), with the settle cycles of ``settings`` for all.
         Entry ``k`` equals ``self.velocities(ps[k], settings, rows=rows,
         measure_cycles=measure_cycles, step_factor=step_factor)[0]`` bit for bit."""
-        ps = list(ps)
+        return self._grouped([(p, self.preload_n, self.load_n, rows) for p in ps], settings,
+                             measure_cycles, step_factor)
+
+    def _grouped(self, jobs: list, settings: SimSettings, measure_cycles: int | None,
+                 step_factor: float) -> list[np.ndarray]:
+        """Velocities (m/s) over the table for each job ``(motor, preload_n, load_n, rows)``
+        (arrays over the table; ``rows`` None: all), NaN outside its rows: every job's rows of
+        a drive group in one batched run (:func:`steady_velocity_many`)."""
         n = len(self.table)
-        outs = [np.full(n, np.nan) for _ in ps]
-        if not ps:
-            return outs
+        outs = [np.full(n, np.nan) for _ in jobs]
         for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
-            a = idx_g if rows is None else idx_g[np.isin(idx_g, rows)]
-            if a.size == 0:
+            parts = [idx_g if r is None else idx_g[np.isin(idx_g, r)] for *_, r in jobs]
+            if sum(a.size for a in parts) == 0:
                 continue
-            k = len(ps)
-            motors = [p for p in ps for _ in range(a.size)]
-            v = steady_velocity_many(motors, drive, np.tile(np.maximum(self.preload_n[a], 0.0), k),
-                                     np.tile(self.load_n[a], k), np.tile(self.start_m_s[a], k),
+            motors = [job[0] for job, a in zip(jobs, parts) for _ in range(a.size)]
+            pre = np.concatenate([np.asarray(job[1], float)[a] for job, a in zip(jobs, parts)])
+            lo = np.concatenate([np.asarray(job[2], float)[a] for job, a in zip(jobs, parts)])
+            start = np.concatenate([self.start_m_s[a] for a in parts])
+            v = steady_velocity_many(motors, drive, np.maximum(pre, 0.0), lo, start,
                                      settle_cycles=settings.settle_cycles[g],
                                      measure_cycles=(measure_cycles or settings.measure_cycles
                                                      or self.windows[g]),
                                      steps_per_cycle=settings.steps_per_cycle,
                                      step_factor=step_factor)
             self.calls += 1
-            self.trajectories += k * int(a.size)
-            for j, out in enumerate(outs):
-                out[a] = v[j * a.size:(j + 1) * a.size]
+            self.trajectories += int(pre.size)
+            k0 = 0
+            for k, a in enumerate(parts):
+                outs[k][a] = v[k0:k0 + a.size]
+                k0 += a.size
         return outs
 
     def steady_states(self, p: MotorParams, settings: SimSettings):
