@@ -22,15 +22,6 @@ OPTS = FitOptions(search_points=8, search_starts=2, search_refine_nfev=3, max_pa
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    from labrig.sweep.run import local_cluster
-
-    c = local_cluster(2, dashboard=False)
-    yield c
-    c.close()
-
-
-@pytest.fixture(scope="module")
 def archive(tmp_path_factory):
     path = tmp_path_factory.mktemp("fitdask") / "campaign.h5"
     truth = load_motor("paper").replace(k3_n_per_m=1.5e9, mu=0.35)

@@ -136,15 +136,6 @@ def test_stall_and_power_on_a_linear_curve():
 # Dask end to end
 # ------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def cluster():
-    from labrig.sweep.run import local_cluster
-
-    c = local_cluster(2, dashboard=False)
-    yield c
-    c.close()
-
-
-@pytest.fixture(scope="module")
 def client(cluster):
     from dask.distributed import Client
 
