@@ -10,15 +10,17 @@ from labrig.physics.params import MotorParams, load_motor
 
 
 def _by_hand(p, drive, n=4000):
-    """Eq. 1 and the lumped force, evaluated sample by sample from the stack voltages."""
+    """Eq. 1 and the lumped force, evaluated sample by sample from the stack voltages (stack i
+    moving ``d (1 +- e)`` per volt and pushing with that share, ``e = stack_mismatch``)."""
     t = np.arange(n) / (n * drive.frequency_hz)
     w = 2 * math.pi * drive.frequency_hz
     u1 = drive.offset1_v + drive.amplitude1_v * np.sin(w * t + math.radians(drive.phase1_deg))
     u2 = drive.offset2_v + drive.amplitude2_v * np.sin(w * t + math.radians(drive.phase2_deg))
-    d1, d2 = p.stack_gain_m_per_v * u1, p.stack_gain_m_per_v * u2
+    s1, s2 = (1 + p.stack_mismatch) * u1, (1 - p.stack_mismatch) * u2
+    d1, d2 = p.stack_gain_m_per_v * s1, p.stack_gain_m_per_v * s2
     x0 = p.gamma * (d1 - d2)
     y0 = p.gamma_y * (d1 + d2)
-    f = p.force_gain_n_per_v * (u1 + u2) / math.sqrt(2)
+    f = p.force_gain_n_per_v * (s1 + s2) / math.sqrt(2)
     # AC parts only, and the lateral velocity by spectral differentiation
     x0, y0, f = x0 - x0.mean(), y0 - y0.mean(), f - f.mean()
     k = np.fft.fftfreq(n, d=t[1] - t[0])
@@ -30,7 +32,8 @@ def _by_hand(p, drive, n=4000):
 def test_tip_motion_matches_eq1_for_any_phases(seed):
     rng = np.random.default_rng(seed)
     p = load_motor("paper").replace(gamma=float(rng.uniform(0.5, 3)),
-                                    gamma_y=float(rng.uniform(0.5, 3)))
+                                    gamma_y=float(rng.uniform(0.5, 3)),
+                                    stack_mismatch=float(rng.uniform(-0.5, 0.5)) if seed else 0.0)
     drive = StackDrive(frequency_hz=float(rng.uniform(100, 5000)),
                        amplitude1_v=float(rng.uniform(0, 60)), amplitude2_v=float(rng.uniform(0, 60)),
                        offset1_v=float(rng.uniform(0, 60)), offset2_v=float(rng.uniform(0, 60)),
@@ -52,6 +55,20 @@ def test_symmetric_drive_amplitudes():
     assert tm.lateral_amplitude_m == pytest.approx(math.sqrt(2) * p.gamma * p.stack_gain_m_per_v * v_amp)
     assert tm.vertical_free_amplitude_m == pytest.approx(math.sqrt(2) * p.gamma_y * p.stack_gain_m_per_v * v_amp)
     assert tm.force_amplitude_n == pytest.approx(p.force_gain_n_per_v * v_amp)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.1, 0.25, -0.3, 0.5])
+def test_stack_mismatch_turns_the_force_against_the_tip_velocity(e):
+    """Unequal stacks, symmetric 90-degree drive: the force leads the lateral velocity by
+    2 atan((1 - e)/(1 + e)) - 90 degrees and both amplitudes grow by sqrt(1 + e^2)."""
+    p = load_motor("paper")
+    drive = StackDrive.symmetric(vpp=100.0)
+    tm, tm0 = tip_motion(p.replace(stack_mismatch=e), drive), tip_motion(p, drive)
+    assert math.degrees(tm.velocity_force_phase_rad) == pytest.approx(
+        math.degrees(2 * math.atan((1 - e) / (1 + e))) - 90.0, abs=1e-9)
+    assert tm.force_amplitude_n == pytest.approx(tm0.force_amplitude_n * math.sqrt(1 + e * e))
+    assert tm.lateral_amplitude_m == pytest.approx(tm0.lateral_amplitude_m * math.sqrt(1 + e * e))
+    assert tm.drive_direction == 1
 
 
 @pytest.mark.parametrize("phase, direction", [(90, 1), (-90, -1), (0, 0), (180, 0), (60, 1), (-120, -1)])

@@ -11,6 +11,13 @@ inconsistent prefactors of Eqs. 3 and 7 by one force gain ``g_F``):
 
     F_y(t) = g_F * (u1(t) + u2(t)) / sqrt(2)
 
+Unequal stacks (``stack_mismatch`` e, an assembly error the paper warns against: "the symmetry
+of the left and right piezoelectric stacking should be guaranteed") move ``d (1 + e)`` and
+``d (1 - e)`` per volt and push with the same shares of the force. For the symmetric 90-degree
+drive this turns the force against the lateral tip velocity by ``2 atan((1 - e)/(1 + e)) - pi/2``
+(the ellipse's axes rotate: the foot presses hardest before the tip's forward velocity peaks)
+and scales both amplitudes by ``sqrt(1 + e^2)``.
+
 Stack voltages are ``u_i(t) = offset_i + amplitude_i * sin(2 pi f t + phase_i)``. Only the AC
 parts enter the dynamics: the DC bias (e.g. +50 V) only shifts the static deflection, which is
 absorbed in the definition of the preload ``F0`` as the *mean* contact force.
@@ -171,9 +178,12 @@ def _polar(z: complex, scale: float) -> tuple[float, float]:
 
 def tip_motion(params: MotorParams, drive: StackDrive) -> TipMotion:
     """Tip motion and force of ``drive`` on ``params`` by phasor sums of Eq. 1 (exact for any
-    amplitudes and phases): ``X = gamma d (U1 - U2)``, ``Y0 = gamma' d (U1 + U2)``,
-    ``F = g_F (U1 + U2) / sqrt(2)``."""
+    amplitudes and phases): ``X = gamma d (U1' - U2')``, ``Y0 = gamma' d (U1' + U2')``,
+    ``F = g_F (U1' + U2') / sqrt(2)``, with the stacks' shares ``U1' = (1 + e) U1`` and
+    ``U2' = (1 - e) U2`` (``e = stack_mismatch``, 0 for equal stacks)."""
     u1, u2 = drive.phasors_v()
+    if params.stack_mismatch:
+        u1, u2 = u1 * (1.0 + params.stack_mismatch), u2 * (1.0 - params.stack_mismatch)
     d = params.stack_gain_m_per_v
     x = params.gamma * d * (u1 - u2)
     y = params.gamma_y * d * (u1 + u2)

@@ -54,6 +54,9 @@ class MotorParams:
     force_gain_n_per_v: float = _p(0.076, "N/V", 0, INF,
                                    "lumped longitudinal force amplitude per volt of stack "
                                    "amplitude (F_a = g_F V)", lo_open=True)
+    stack_mismatch: float = _p(0.0, "1", -0.5, 0.5,
+                               "relative gain difference of the two stacks (assembly error): "
+                               "stack 1 moves d (1 + e) per volt, stack 2 d (1 - e)")
     # --- contact and friction (Eqs. 11-12) ---
     mu: float = _p(0.3, "1", 0, 2, "Coulomb friction coefficient mu")
     viscous_n_s_per_m: float = _p(0.001, "N s/m", 0, INF, "viscous friction coefficient eps_c")
