@@ -13,7 +13,7 @@ from labrig.physics import longitudinal as lon
 from labrig.physics.params import load_motor
 
 
-@pytest.mark.parametrize("preset", ["paper", "table1", "section5"])
+@pytest.mark.parametrize("preset", ["paper", "table1", "section5", "bench"])
 def test_summary_json_contains_modes(preset, capsys):
     assert main(["model", "summary", "--preset", preset, "--json", "--no-time-domain"]) == 0
     s = json.loads(capsys.readouterr().out)

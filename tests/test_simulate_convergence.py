@@ -21,6 +21,7 @@ DRIVE = StackDrive.symmetric()
 #: the issue's hammering motor: softer, heavier foot, 3.2 kHz, 120 Vpp
 ISSUE = PAPER.replace(m1_kg=0.015, m2_kg=0.7, k1_n_per_m=2.5e6, k2_n_per_m=3e7, k3_n_per_m=1.2e9)
 ISSUE_DRIVE = StackDrive.symmetric(3200.0, 120.0, 60.0, 90.0)
+BENCH = load_motor("bench")
 
 CASES = [  # (motor, drive, preload N); contact loss below dF (3.8 N paper, 4.6 N issue)
     pytest.param(PAPER, DRIVE, 1.0, id="paper-1N-hammering"),
@@ -30,6 +31,9 @@ CASES = [  # (motor, drive, preload N); contact loss below dF (3.8 N paper, 4.6 
     pytest.param(PAPER, DRIVE, 11.0, id="paper-11N-rocking"),
     pytest.param(ISSUE, ISSUE_DRIVE, 2.0, id="issue-2N-hammering"),
     pytest.param(ISSUE, ISSUE_DRIVE, 5.0, id="issue-5N-full"),
+    pytest.param(BENCH, DRIVE, 2.5, id="bench-2.5N-partial"),  # dF 6.05 N
+    pytest.param(BENCH, DRIVE, 4.0, id="bench-4N-partial"),
+    pytest.param(BENCH, DRIVE, 8.0, id="bench-8N-full"),
 ]
 
 
