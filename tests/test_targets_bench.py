@@ -102,3 +102,20 @@ def test_the_simulated_bench_with_the_bench_motor_measures_the_targets(tmp_path)
         assert np.all(v[pre < 2.5] < 0.5 * v.max())
         assert np.all(np.abs(v[pre >= 9.9]) < 0.05 * v.max())
         assert 0.4 <= runs["mechanical"].summary["stall_force_n"] <= 0.6
+
+
+def test_the_preset_is_the_best_candidate_of_the_sweep_that_found_it():
+    """data/sweeps/bench-search-foot.toml scored by tools/bench_search.py gave
+    docs/bench-search-foot.csv; its best row is the preset (the other fields are `paper`'s)."""
+    import csv
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    spec = tomllib.loads((root / "data/sweeps/bench-search-foot.toml").read_text())
+    with (root / "docs/bench-search-foot.csv").open() as fh:
+        rows = sorted(csv.DictReader(fh), key=lambda r: float(r["score"]))
+    searched = [k for k in spec["inputs"] if k != "preload_n"]
+    assert len(rows) == np.prod([len(spec["inputs"][k]["values"]) for k in searched])
+    best = {k: float(rows[0][k]) for k in searched}
+    assert BENCH == load_motor(spec["sweep"]["motor"]).replace(**best)
