@@ -12,10 +12,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def start_sweep(spec: Path, out: Path) -> subprocess.Popen:
-    """``labrig sweep SPEC --out OUT`` on one worker, progress as lines on stderr (a pipe)."""
+def start_sweep(spec: Path, out: Path, scheduler: str | None = None) -> subprocess.Popen:
+    """``labrig sweep SPEC --out OUT`` on one embedded worker (or on the running cluster of
+    ``scheduler``, ``--scheduler ADDRESS``), progress as lines on stderr (a pipe)."""
+    where = ["--scheduler", scheduler] if scheduler else ["--workers", "1"]
     return subprocess.Popen(
-        [sys.executable, "-m", "labrig", "sweep", str(spec), "--out", str(out), "--workers", "1",
+        [sys.executable, "-m", "labrig", "sweep", str(spec), "--out", str(out), *where,
          "--progress", "lines", "--no-dashboard"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
         cwd=ROOT)

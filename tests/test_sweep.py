@@ -6,6 +6,9 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -271,6 +274,51 @@ def test_resume_after_sigkill_keeps_finished_chunks(tmp_path, client):
     for k, v in uninterrupted["outputs"].items():
         np.testing.assert_array_equal(resumed["outputs"][k], v)
         assert np.all(np.isfinite(v))
+
+
+@pytest.mark.timeout(240)
+def test_ctrl_c_on_a_named_scheduler_stops_the_sweep_not_the_cluster(tmp_path, cluster, client):
+    """``--scheduler ADDRESS``: Ctrl-C stops this sweep (exit 130, ``incomplete``, finished
+    chunks kept, its queued tasks cancelled) and leaves the running cluster, which is not the
+    sweep's to close, serving; ``--resume`` on it finishes the sweep."""
+    text = (TINY.replace("chunk = 3", "chunk = 1").replace("settle_cycles = 40",
+                                                           "settle_cycles = 400")
+            .replace('name = "tiny"', 'name = "external"'))
+    path = write(tmp_path, text)
+    out = tmp_path / "external.h5"
+    address = cluster.scheduler_address
+    proc = start_sweep(path, out, scheduler=address)
+    try:
+        assert wait_for_chunks(proc, 1), "the sweep ended before reporting a chunk"
+        os.killpg(proc.pid, signal.SIGINT)  # the sweep's own process group, not the cluster's
+        err = proc.stderr.read()
+        assert proc.wait(timeout=60) == 130, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1] == "labrig: interrupted (Ctrl-C)", err
+    stopped = sweep.read(out, "external")
+    assert stopped["attrs"]["status"] == "incomplete"
+    done = np.flatnonzero(stopped["chunks"]["done"] == 1)
+    assert 1 <= done.size < 8
+    # the cluster still serves, with none of the stopped sweep's tasks left on it
+    assert len(client.scheduler_info()["workers"]) == 2
+    assert client.submit(sum, [1, 2], pure=False).result(timeout=30) == 3
+    deadline = time.monotonic() + 30
+    while any("labrig-sweep-external" in str(k) for k in client.who_has()):
+        assert time.monotonic() < deadline, "the stopped sweep's tasks stayed on the cluster"
+        time.sleep(0.2)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "labrig", "sweep", str(path), "--out", str(out), "--scheduler",
+         address, "--resume", "--progress", "none", "--no-dashboard"],
+        capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert resumed.returncode == 0, resumed.stderr
+    final = sweep.read(out, "external")
+    assert final["attrs"]["status"] == "complete"
+    assert list(np.flatnonzero(final["chunks"]["session"] == 0)) == list(done)
+    assert np.all(np.isfinite(final["outputs"]["no_load_speed_m_s"]))
 
 
 @pytest.mark.timeout(240)
