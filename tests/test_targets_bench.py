@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from labrig.cli import main
-from labrig.physics import load_motor, simulate
+from labrig.physics import load_motor, longitudinal, simulate
 from labrig.physics.kinematics import StackDrive
 
 BENCH = load_motor("bench")
@@ -69,9 +69,10 @@ def test_from_rest_as_on_the_bench():
     np.testing.assert_allclose(v_rest, v_ss, rtol=0.01, atol=2e-6)
 
 
-def test_the_simulated_bench_with_the_bench_motor_measures_the_targets(tmp_path):
-    """The preload and mechanical protocols, through the drivers and emulators of the embedded
-    bench with ``motor = "bench"``, measure what the model says (Figs. 18 and 20)."""
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    """The Fig. 19, 18 and 20 protocols, through the drivers and emulators of the embedded
+    bench with ``motor = "bench"`` (preload 4 N, the paper's)."""
     import dataclasses
 
     from labrig import store
@@ -84,16 +85,24 @@ def test_the_simulated_bench_with_the_bench_motor_measures_the_targets(tmp_path)
     sections = {k: dict(v) for k, v in config.sections.items()}
     sections["bench"]["motor"] = "bench"
     bench = connect(dataclasses.replace(config, sections=sections), seed=5)
-    path = tmp_path / "bench.h5"
+    path = tmp_path_factory.mktemp("bench-motor") / "bench.h5"
     try:
         with store.open(path, "a") as archive:
             engine = RunEngine(bench, archive, progress=False)
-            for name in ("preload", "mechanical"):
+            for name in ("amplitude_frequency", "preload", "mechanical"):
                 result = engine.run(get(name).from_values({}))
                 assert result.status == "complete", result.error
     finally:
         bench.close()
-    with store.open(path, "r") as archive:
+    return path
+
+
+def test_the_simulated_bench_with_the_bench_motor_measures_the_targets(campaign):
+    """Fig. 18 and Fig. 20 as the model says; Fig. 19 at 4 N is in contact loss (dF = 6.05 N):
+    sub-micrometre and far from flat, unlike the full-contact response of the targets."""
+    from labrig import store
+
+    with store.open(campaign, "r") as archive:
         runs = {r.protocol: r for r in archive.runs}
         pts = runs["preload"].points
         fwd = pts[pts["direction"] > 0]
@@ -102,6 +111,35 @@ def test_the_simulated_bench_with_the_bench_motor_measures_the_targets(tmp_path)
         assert np.all(v[pre < 2.5] < 0.5 * v.max())
         assert np.all(np.abs(v[pre >= 9.9]) < 0.05 * v.max())
         assert 0.4 <= runs["mechanical"].summary["stall_force_n"] <= 0.6
+        amp = runs["amplitude_frequency"].points
+    band = amp[(amp["frequency_hz"] >= 2200) & (amp["frequency_hz"] <= 3500)]["amplitude_m"]
+    full = np.abs(longitudinal.foot_response(BENCH, DRIVE)[0])
+    assert band.min() > 30 * full  # the foot leaves the mover: ~0.2 um, not ~3 nm
+    assert (band.max() - band.min()) / band.mean() > 0.1
+
+
+def test_fit_of_the_bench_motor_uses_its_contact_loss_points(campaign, tmp_path, capsys):
+    """``labrig fit --contact-margin 1`` from an off-truth nominal motor (k3 1.2e9 N/m, mu 0.3,
+    gamma 1.4; the fixed fields as `bench`) recovers k3, mu and gamma from every velocity point
+    (by default those more than 2 % below dF are left out: here all but the >= 6 N ones)."""
+    nominal = tmp_path / "nominal.toml"
+    nominal.write_text('base = "bench"\nk3_n_per_m = 1.2e9\nmu = 0.3\ngamma = 1.4\n')
+    code = main(["fit", str(campaign), "--motor", str(nominal), "--contact-margin", "1",
+                 "--json", "--no-write", "--allow-poor"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    est = out["parameters"]
+    for name in ("k3_n_per_m", "mu", "gamma"):
+        truth = getattr(BENCH, name)
+        assert est[name]["identified"], est[name]
+        assert abs(est[name]["value"] - truth) <= 3 * est[name]["std_error"], est[name]
+    n_velocity = 24 + 13  # the preload and mechanical runs' points
+    assert out["info"]["n_velocity_used"] == n_velocity
+
+
+def test_contact_margin_must_be_non_negative(campaign, capsys):
+    assert main(["fit", str(campaign), "--contact-margin", "-1", "--no-write"]) == 2
+    assert "--contact-margin = -1.0 is outside the allowed range [0, inf)" in capsys.readouterr().err
 
 
 def test_the_preset_is_the_best_candidate_of_the_sweep_that_found_it():

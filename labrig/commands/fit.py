@@ -1,5 +1,5 @@
-"""``labrig fit FILE [--runs RUN ...] [--motor NAME|FILE] [--scheduler ADDRESS] [--json]
-[--no-write]``: fit the motor model to an archive's runs and store the result in the file's
+"""``labrig fit FILE [--runs RUN ...] [--motor NAME|FILE] [--scheduler ADDRESS]
+[--contact-margin FRACTION] [--json] [--no-write]``: fit the motor model to an archive's runs and store the result in the file's
 ``fits`` group.
 
 Prints a table of value ± sigma, unit and identifiability verdict per parameter (with the
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 
 from labrig.commands import plain
@@ -46,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a Dask scheduler whose workers evaluate the global stage's "
                         "candidates and multi-start (default: this process)")
+    p.add_argument("--contact-margin", type=float, metavar="FRACTION",
+                   help="leave out velocity points whose preload is more than FRACTION below the "
+                        "contact-force amplitude dF (default 0.02: full-contact points only; 1 "
+                        "uses every point, for a motor whose contact loss is smooth, e.g. bench)")
     p.add_argument("-v", "--verbose", action="store_true", help="log the fit's passes")
     p.set_defaults(func=run_fit)
 
@@ -60,9 +65,17 @@ def run_fit(args: argparse.Namespace) -> int:
     logger.addHandler(handler)
     level = logger.level
     logger.setLevel(logging.INFO if args.verbose else logging.ERROR)
+    from labrig.fit import FitOptions
+
+    options = None
+    if args.contact_margin is not None:
+        if not (math.isfinite(args.contact_margin) and args.contact_margin >= 0):
+            raise ValueError(f"--contact-margin = {args.contact_margin!r} is outside the allowed "
+                             "range [0, inf)")
+        options = FitOptions(contact_margin=args.contact_margin)
     client = scheduler_client(args.scheduler) if args.scheduler else None
     try:
-        result = fit_archive(args.file, runs=args.runs, motor=args.motor,
+        result = fit_archive(args.file, runs=args.runs, motor=args.motor, options=options,
                              write=not args.no_write, name=args.name,
                              allow_poor=args.allow_poor, client=client)
     except FitFailedError as exc:
