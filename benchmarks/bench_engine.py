@@ -48,6 +48,10 @@ class NullBench:
     def safe_state(self) -> list[str]:
         return []
 
+    def for_protocols(self) -> SimpleNamespace:
+        """What the null protocol gets: the clock (it uses no instrument)."""
+        return SimpleNamespace(clock=self.clock)
+
 
 class Null(Protocol):
     """``n`` points of 6 scalars; stops early if the last point's c0 is negative (it never is)."""
