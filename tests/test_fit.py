@@ -359,6 +359,10 @@ def test_fit_failures_reasons():
     assert "far below 1" in fit_failures(10.0, 60, 64, 4, 66, 2)[0]
     assert "far above 1" in fit_failures(200.0, 60, 64, 4, 66, 2)[0]
     assert "40 of 66 points left out" in fit_failures(20.0, 22, 26, 4, 66, 40)[0]
+    assert "contact loss" not in fit_failures(20.0, 22, 26, 4, 66, 40)[0]
+    hinted = fit_failures(20.0, 22, 26, 4, 66, 40, n_contact_loss=22)[0]
+    assert "40 of 66 points left out" in hinted and "22 velocity points are in contact loss" in hinted
+    assert "--contact-margin 1" in hinted
 
 
 def test_large_fit_stored_with_arrays_as_datasets(fits, tmp_path):

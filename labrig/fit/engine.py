@@ -224,7 +224,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     n_left_out = len(amp_reasons) + len(vel_reasons) + len(data.dropped)
     n_points = len(data.amplitude) + len(vt) + len(data.dropped)
     failures = fit_failures(st["chi2"], st["dof"], st["n_data"], st["n_free"], n_points,
-                            n_left_out)
+                            n_left_out, len(vel_reasons))
     warnings: list[str] = [f"fit failed: {f}" for f in failures]
     if no_velocity_note:
         warnings.append(no_velocity_note)

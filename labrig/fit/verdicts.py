@@ -46,8 +46,10 @@ def parameter_reasons(q: FitParameter, value: float, sigma: float, corr_row: np.
 
 
 def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
-                 n_left_out: int) -> list[str]:
-    """Reasons the fit failed (empty: it did not)."""
+                 n_left_out: int, n_contact_loss: int = 0) -> list[str]:
+    """Reasons the fit failed (empty: it did not). ``n_contact_loss``: velocity points left out
+    for separated contact (named, with the option that uses them, when most points are left
+    out)."""
     out = []
     if dof <= 0:
         out.append(f"{n_data} data points for {n_free} parameters: no degrees of freedom")
@@ -60,6 +62,9 @@ def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
                        f"{side} 1 (two-sided p = {2 * min(p_hi, p_lo):.2g} < {POOR_FIT_P:g}): "
                        "the model does not describe the data within their errors")
     if n_points and n_left_out > MAX_LEFT_OUT_FRACTION * n_points:
+        hint = (f"; {n_contact_loss} velocity points are in contact loss (labrig fit "
+                "--contact-margin 1, FitOptions(contact_margin=1.0), uses them where the "
+                "contact loss is smooth)" if n_contact_loss else "")
         out.append(f"{n_left_out} of {n_points} points left out (more than "
-                   f"{100 * MAX_LEFT_OUT_FRACTION:g} %)")
+                   f"{100 * MAX_LEFT_OUT_FRACTION:g} %){hint}")
     return out
