@@ -138,8 +138,12 @@ def test_fit_of_the_bench_motor_uses_its_contact_loss_points(campaign, tmp_path,
 
 
 def test_contact_margin_must_be_non_negative(campaign, capsys):
+    import logging
+
+    handlers = list(logging.getLogger("labrig.fit").handlers)
     assert main(["fit", str(campaign), "--contact-margin", "-1", "--no-write"]) == 2
     assert "--contact-margin = -1.0 is outside the allowed range [0, inf)" in capsys.readouterr().err
+    assert logging.getLogger("labrig.fit").handlers == handlers  # no log handler left behind
 
 
 def test_the_preset_is_the_best_candidate_of_the_sweep_that_found_it():

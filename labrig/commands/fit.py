@@ -1,6 +1,6 @@
 """``labrig fit FILE [--runs RUN ...] [--motor NAME|FILE] [--scheduler ADDRESS]
-[--contact-margin FRACTION] [--json] [--no-write]``: fit the motor model to an archive's runs and store the result in the file's
-``fits`` group.
+[--contact-margin FRACTION] [--json] [--no-write]``: fit the motor model to an archive's runs
+and store the result in the file's ``fits`` group.
 
 Prints a table of value ± sigma, unit and identifiability verdict per parameter (with the
 simulated truth and the deviation in sigma and % beside it for simulated runs) and the reduced
@@ -56,16 +56,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_fit(args: argparse.Namespace) -> int:
-    from labrig.fit import FitFailedError, fit_archive
+    from labrig.fit import FitFailedError, FitOptions, fit_archive
     from labrig.sweep.run import scheduler_client
-
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("labrig fit: %(message)s"))
-    logger = logging.getLogger("labrig.fit")
-    logger.addHandler(handler)
-    level = logger.level
-    logger.setLevel(logging.INFO if args.verbose else logging.ERROR)
-    from labrig.fit import FitOptions
 
     options = None
     if args.contact_margin is not None:
@@ -73,7 +65,14 @@ def run_fit(args: argparse.Namespace) -> int:
             raise ValueError(f"--contact-margin = {args.contact_margin!r} is outside the allowed "
                              "range [0, inf)")
         options = FitOptions(contact_margin=args.contact_margin)
+    # bad input and an unreachable scheduler end the command before the log handler is added
     client = scheduler_client(args.scheduler) if args.scheduler else None
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("labrig fit: %(message)s"))
+    logger = logging.getLogger("labrig.fit")
+    logger.addHandler(handler)
+    level = logger.level
+    logger.setLevel(logging.INFO if args.verbose else logging.ERROR)
     try:
         result = fit_archive(args.file, runs=args.runs, motor=args.motor, options=options,
                              write=not args.no_write, name=args.name,
@@ -98,4 +97,3 @@ def run_fit(args: argparse.Namespace) -> int:
     if "fit_name" in info:
         print(f"stored as fits/{info['fit_name']} in {args.file}")
     return 0
-
