@@ -23,7 +23,7 @@ import pytest
 from labrig import store
 from labrig.bench.file import load_bench
 from labrig.cli import main
-from sweep_process import start_sweep, wait_for_chunks
+from sweep_process import start_sweep, stop_after_first_chunk
 
 
 def _archive(path: Path) -> Path:
@@ -501,16 +501,8 @@ def test_ctrl_c_in_the_middle_of_a_sweep_exit_130_incomplete_no_traceback(tmp_pa
     spec = tmp_path / "slow.toml"
     spec.write_text(SLOW_SWEEP)
     out = tmp_path / "slow.h5"
-    proc = start_sweep(spec, out)
-    try:
-        assert wait_for_chunks(proc, 1), "the sweep ended before reporting a chunk"
-        os.killpg(proc.pid, signal.SIGINT)  # as the terminal does
-        err = proc.stderr.read()
-        assert proc.wait(timeout=60) == 130, err
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+    code, err = stop_after_first_chunk(start_sweep(spec, out), signal.SIGINT)  # as a terminal
+    assert code == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert err.strip().splitlines()[-1] == "labrig: interrupted (Ctrl-C)", err
     assert f"--out {out} --resume continues" in err

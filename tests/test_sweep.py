@@ -22,7 +22,7 @@ from labrig.physics.kinematics import StackDrive
 from labrig.physics.params import MotorParams, load_motor
 from labrig.sweep.spec import load_spec, parse_spec
 from labrig.sweep.task import stall_and_power
-from sweep_process import start_sweep, wait_for_chunks
+from sweep_process import start_sweep, stop_after_first_chunk, wait_for_chunks
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -54,6 +54,14 @@ def write(tmp_path: Path, text: str, name: str = "spec.toml") -> Path:
     p = tmp_path / name
     p.write_text(text)
     return p
+
+
+def slow_tiny(name: str) -> str:
+    """TINY as 8 chunks of one variant each, slow enough (400 settle cycles) to stop a sweep
+    of one worker mid-way; its sweep name ``name``."""
+    return (TINY.replace("chunk = 3", "chunk = 1").replace("settle_cycles = 40",
+                                                           "settle_cycles = 400")
+            .replace('name = "tiny"', f'name = "{name}"'))
 
 
 # ------------------------------------------------------------------------------------------
@@ -236,10 +244,7 @@ def test_report_maps(tiny_archive, tmp_path):
 
 def test_resume_after_sigkill_keeps_finished_chunks(tmp_path, client):
     # 8 chunks of one variant each, one worker: slow enough to kill mid-way
-    text = (TINY.replace("chunk = 3", "chunk = 1").replace("settle_cycles = 40",
-                                                           "settle_cycles = 400")
-            .replace('name = "tiny"', 'name = "killed"'))
-    path = write(tmp_path, text)
+    path = write(tmp_path, slow_tiny("killed"))
     out = tmp_path / "killed.h5"
     proc = start_sweep(path, out)
     try:
@@ -281,22 +286,12 @@ def test_ctrl_c_on_a_named_scheduler_stops_the_sweep_not_the_cluster(tmp_path, c
     """``--scheduler ADDRESS``: Ctrl-C stops this sweep (exit 130, ``incomplete``, finished
     chunks kept, its queued tasks cancelled) and leaves the running cluster, which is not the
     sweep's to close, serving; ``--resume`` on it finishes the sweep."""
-    text = (TINY.replace("chunk = 3", "chunk = 1").replace("settle_cycles = 40",
-                                                           "settle_cycles = 400")
-            .replace('name = "tiny"', 'name = "external"'))
-    path = write(tmp_path, text)
+    path = write(tmp_path, slow_tiny("external"))
     out = tmp_path / "external.h5"
     address = cluster.scheduler_address
-    proc = start_sweep(path, out, scheduler=address)
-    try:
-        assert wait_for_chunks(proc, 1), "the sweep ended before reporting a chunk"
-        os.killpg(proc.pid, signal.SIGINT)  # the sweep's own process group, not the cluster's
-        err = proc.stderr.read()
-        assert proc.wait(timeout=60) == 130, err
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+    # to the sweep's own process group, not the cluster's
+    code, err = stop_after_first_chunk(start_sweep(path, out, scheduler=address), signal.SIGINT)
+    assert code == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert err.strip().splitlines()[-1] == "labrig: interrupted (Ctrl-C)", err
     stopped = sweep.read(out, "external")
@@ -325,23 +320,16 @@ def test_ctrl_c_on_a_named_scheduler_stops_the_sweep_not_the_cluster(tmp_path, c
 def test_sigterm_marks_incomplete_exit_143_and_resume_matches_uninterrupted(tmp_path, client):
     """SIGTERM (to the sweep process alone, as ``kill PID`` sends it) stops a sweep as Ctrl-C
     does: status ``incomplete``, exit 143, finished chunks kept, ``--resume`` finishes it."""
-    text = (TINY.replace("chunk = 3", "chunk = 1").replace("settle_cycles = 40",
-                                                           "settle_cycles = 400")
-            .replace('name = "tiny"', 'name = "termed"'))
-    path = write(tmp_path, text)
+    path = write(tmp_path, slow_tiny("termed"))
     out = tmp_path / "termed.h5"
-    proc = start_sweep(path, out)
-    try:
-        assert wait_for_chunks(proc, 1), "the sweep ended before reporting a chunk"
-        with h5py.File(out, "r", locking=False) as f:  # the first chunk is stored and flagged
+
+    def first_chunk_stored():  # the first chunk is stored and flagged before the signal
+        with h5py.File(out, "r", locking=False) as f:
             assert int(f["sweeps/termed/chunks/done"][...].sum()) >= 1
-        proc.send_signal(signal.SIGTERM)
-        err = proc.stderr.read()
-        assert proc.wait(timeout=60) == 143, err
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+
+    code, err = stop_after_first_chunk(start_sweep(path, out), signal.SIGTERM, group=False,
+                                       before=first_chunk_stored)
+    assert code == 143, err
     assert "Traceback" not in err, err
     assert "labrig: terminated (SIGTERM)" in err
     assert f"--out {out} --resume continues" in err
