@@ -5,8 +5,11 @@ A file becomes one run of a protocol (the *kind*): its columns are mapped to the
 point columns (``--map COLUMN=FIELD``; a column named like a field maps by itself), converted to
 SI (``--units COLUMN=UNIT`` or a unit in the header, ``speed [mm/s]``), and the conditions the
 file does not hold are given as constants (``--set NAME=VALUE``, e.g. ``vpp_v=100`` or
-``frequency_hz=2.5 kHz``). Every file is read and checked before anything is written; bad input
-raises ``ValueError`` naming the file, the line and the column.
+``frequency_hz=2.5 kHz``), a missing uncertainty stated or taken from replicates (``--sigma``).
+How the file is read (encoding, separator, decimal mark, header and units rows) is detected or
+given (:mod:`labrig.labtable`) and recorded in the run's ``source``. Every file is read and
+checked before anything is written; bad input raises ``ValueError`` naming the file, the line
+and the column.
 
 The kinds are the registered protocols that declare ``imports``
 (:class:`labrig.run.protocol.ImportSpec`): which columns a file must give, which are the run's
@@ -19,18 +22,22 @@ import hashlib
 import math
 import os
 import re
+import statistics
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from labrig.labtable import (LabTable, TableOptions, parse_decimal, parse_delimiter,
+                             read_table)
 from labrig.run.protocol import ImportSpec, Protocol, import_protocols
 
-__all__ = ["kinds", "UNITS", "BENCH_SETTINGS", "ImportRequest", "ImportedRun", "read_lab_file",
-           "read_spec", "write_runs", "import_files", "convert_unit"]
+__all__ = ["kinds", "UNITS", "BENCH_SETTINGS", "REPLICATES", "ImportRequest", "ImportedRun",
+           "read_lab_file", "read_spec", "write_runs", "import_files", "convert_unit",
+           "sigma_fields", "table_options", "TableOptions"]
 
 MICRO = ("u", "µ", "μ")  # ASCII u, micro sign U+00B5, Greek mu U+03BC
 
@@ -70,10 +77,10 @@ def _choice_text(allowed: tuple[float, ...]) -> str:
 BENCH_SETTINGS: dict[str, str] = {"load_cell_resolution_n": "N", "load_cell_noise_n": "N",
                                   "motor": ""}
 
-_EXCEL = (".xlsx", ".xlsm", ".xls")
-_SEPARATORS = {".csv": ",", ".tsv": "\t", ".tab": "\t", ".txt": None}
 _HEADER_UNIT = re.compile(r"^(.*?)\s*[\[(]([^\[\]()]*)[\])]\s*$")
-_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)\s*$")
+_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)\s*(.*?)\s*$")
+#: ``--sigma FIELD=replicates``: the sample standard deviation of the points repeating a setting
+REPLICATES = "replicates"
 
 
 def convert_unit(value: float, unit: str, si_unit: str, where: str) -> float:
@@ -93,7 +100,9 @@ class ImportRequest:
     """One file to import: ``kind`` (protocol), ``mapping`` file column -> field, ``units``
     file column -> unit, ``conditions`` name -> value (number in SI, or text such as
     ``"2.5 kHz"``), ``sheet`` (Excel; default the first), ``origin`` (where the options came
-    from, for messages)."""
+    from, for messages), ``table`` (separator, decimal mark, encoding, header row, ...;
+    default: detect), ``sigma`` field -> ``"VALUE[UNIT]"`` (the points' standard uncertainty)
+    or ``"replicates"`` for a field the file has no σ column for."""
 
     path: Path
     kind: str
@@ -102,12 +111,15 @@ class ImportRequest:
     conditions: dict[str, Any] = field(default_factory=dict)
     sheet: str | None = None
     origin: str = "command line"
+    table: TableOptions = field(default_factory=TableOptions)
+    sigma: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
 class ImportedRun:
     """A checked file, ready to be written: the protocol, its columns (SI units), one dict per
-    point, the run's parameters, bench text and provenance."""
+    point, the run's parameters, bench text and provenance; ``read`` says in one line how the
+    file was read (encoding, separator, decimal mark, header line)."""
 
     protocol: str
     columns: dict[str, str]
@@ -115,6 +127,7 @@ class ImportedRun:
     parameters: dict[str, Any]
     bench_text: str
     source: dict[str, Any]
+    read: str = ""
 
 
 def sha256_of(path: Path) -> str:
@@ -125,76 +138,9 @@ def sha256_of(path: Path) -> str:
     return h.hexdigest()
 
 
-def _excel_letter(i: int) -> str:
-    s = ""
-    i += 1
-    while i:
-        i, r = divmod(i - 1, 26)
-        s = chr(65 + r) + s
-    return s
-
-
-def _read_table(path: Path, sheet: str | None) -> tuple[pd.DataFrame, bool]:
-    """The file's cells (objects: text or numbers) with its header; ``True`` for Excel."""
-    suffix = path.suffix.lower()
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    if suffix in _EXCEL:
-        try:
-            book = pd.ExcelFile(path)
-        except Exception as exc:  # noqa: BLE001 - any reader failure is bad input
-            raise ValueError(f"{path}: can't be read as an Excel workbook: {exc}") from None
-        with book:
-            names = [str(n) for n in book.sheet_names]
-            if sheet is not None and sheet not in names:
-                raise ValueError(f"{path}: no sheet {sheet!r}; sheets: {', '.join(names)}")
-            df = pd.read_excel(book, sheet_name=sheet if sheet is not None else names[0],
-                               dtype=object, header=0, keep_default_na=False)
-        return df, True
-    if suffix not in _SEPARATORS:
-        raise ValueError(f"{path}: unknown file type {suffix or '(none)'!r}; allowed: "
-                         f"{', '.join(list(_SEPARATORS) + list(_EXCEL))}")
-    if sheet is not None:
-        raise ValueError(f"{path}: --sheet applies to Excel files only")
-    sep = _SEPARATORS[suffix]
-    if sep is None:
-        with open(path, encoding="utf-8-sig", errors="replace") as fh:
-            sep = "\t" if "\t" in fh.readline() else ","
-    try:
-        df = pd.read_csv(path, sep=sep, dtype=str, keep_default_na=False,
-                         skip_blank_lines=False, encoding="utf-8-sig")
-    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
-        raise ValueError(f"{path}: can't be read as {'TSV' if sep == chr(9) else 'CSV'}: "
-                         f"{str(exc).strip()}") from None
-    return df, False
-
-
-def _cell(value: Any) -> tuple[float | None, str]:
-    """(number, problem): a finite number and ``""``, or None and what is wrong."""
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return None, "an empty cell"
-    if isinstance(value, bool):
-        return None, f"{value!r} is not a number"
-    if isinstance(value, (int, float)):
-        x = float(value)
-    else:
-        text = str(value).strip()
-        if not text:
-            return None, "an empty cell"
-        try:
-            x = float(text)
-        except ValueError:
-            return None, f"{text!r} is not a number"
-    if math.isnan(x):
-        return None, "NaN (a number is needed)"
-    if math.isinf(x):
-        return None, f"{x} is not a finite number"
-    return x, ""
-
-
 def _condition(name: str, value: Any, si_unit: str, where: str) -> float:
     if isinstance(value, bool):
-        raise ValueError(f"{where}: {value!r} is not a number")
+        raise ValueError(f"{where}: {value!r} is a boolean, not a number")
     if isinstance(value, (int, float)):
         x = float(value)
         if not math.isfinite(x):
@@ -205,7 +151,59 @@ def _condition(name: str, value: Any, si_unit: str, where: str) -> float:
         raise ValueError(f"{where}: {value!r} is not a number (optionally with a unit, "
                          f"e.g. '2.5 kHz')")
     x, unit = float(m.group(1)), m.group(2)
+    if not math.isfinite(x):
+        raise ValueError(f"{where}: {value!r} is not a finite number")
     return convert_unit(x, unit, si_unit, where) if unit else x
+
+
+def sigma_fields(columns: Mapping[str, str]) -> dict[str, str]:
+    """Value field -> its uncertainty field among a protocol's ``columns`` (``velocity_m_s``
+    -> ``velocity_sigma_m_s``: the σ field is the value field's name with ``_sigma``)."""
+    out = {}
+    for c in columns:
+        if "_sigma" in c:
+            base = c.replace("_sigma", "", 1)
+            if base in columns:
+                out[base] = c
+    return out
+
+
+def _sigma_hint(value_field: str, sigma_field: str, unit: str) -> str:
+    return (f"the file has no σ for {value_field}: state the points' standard uncertainty, "
+            f"--sigma {value_field}=VALUE[UNIT] (e.g. --sigma {value_field}=0.05"
+            f"{'mm/s' if unit == 'm/s' else unit}), or take the scatter of the points that "
+            f"repeat a setting, --sigma {value_field}=replicates (spec: [sigma] "
+            f"{value_field} = ...); or map a σ column to {sigma_field}")
+
+
+class _Header:
+    """A table's header: full names and names without their unit (``speed [mm/s]`` ->
+    ``speed``), each resolved to one position or refused as ambiguous."""
+
+    def __init__(self, table: LabTable) -> None:
+        self.table = table
+        self.full = {n: p for p, n in enumerate(table.header) if n}
+        self.bare: dict[str, list[int]] = {}
+        self.unit: dict[int, str] = {}
+        for p, n in enumerate(table.header):
+            m = _HEADER_UNIT.match(n)
+            if n and m and m.group(1):
+                self.bare.setdefault(m.group(1), []).append(p)
+                self.unit[p] = m.group(2).strip()
+
+    def columns_text(self) -> str:
+        return ", ".join(repr(n) for n in self.table.header if n) or "(none)"
+
+    def find(self, col: str) -> int | None:
+        """The position of ``col`` (full header, else the header without its unit)."""
+        if col in self.full:
+            return self.full[col]
+        ps = self.bare.get(col, [])
+        if len(ps) > 1:
+            raise ValueError(f"{self.table.path}: {col!r} names "
+                             f"{' and '.join(self.table.column_name(p) for p in ps)}; use the "
+                             f"full header (labrig does not guess which is meant)")
+        return ps[0] if ps else None
 
 
 def read_lab_file(req: ImportRequest) -> ImportedRun:
@@ -220,19 +218,12 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
     kind: ImportSpec | None = proto.imports
     assert kind is not None  # kinds() holds only protocols that declare imports
     fields = dict(proto.columns)
-    df, excel = _read_table(path, req.sheet)
-    # header: name -> (position, unit in the header)
-    header: dict[str, tuple[int, str | None]] = {}
-    for pos, raw in enumerate(df.columns):
-        text = str(raw).strip()
-        header[text] = (pos, None)
-        m = _HEADER_UNIT.match(text)
-        if m and m.group(1) and m.group(1) not in header:
-            header[m.group(1)] = (pos, m.group(2).strip())
-
-    def colname(pos: int) -> str:
-        name = str(df.columns[pos]).strip()
-        return f"column {name!r} ({_excel_letter(pos)})" if excel else f"column {name!r}"
+    opts = req.table if req.sheet is None else replace(req.table, sheet=str(req.sheet))
+    opts.check(f"{path}: {req.origin}")
+    table = read_table(path, opts)
+    head = _Header(table)
+    line_word = table.line_word
+    colname = table.column_name
 
     field_of: dict[int, str] = {}   # file column position -> field
     for col, fld in req.mapping.items():
@@ -240,23 +231,29 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
         if fld not in fields:
             raise ValueError(f"{where}: unknown field {fld!r} of {req.kind}; fields: "
                              f"{', '.join(fields)}")
-        if col not in header:
+        pos = head.find(col)
+        if pos is None:
             raise ValueError(f"{where}: the file has no column {col!r}; columns: "
-                             f"{', '.join(repr(str(c)) for c in df.columns)}")
-        pos = header[col][0]
+                             f"{head.columns_text()}")
         if pos in field_of and field_of[pos] != fld:
             raise ValueError(f"{where}: column {col!r} is already mapped to {field_of[pos]}")
         if fld in field_of.values() and field_of.get(pos) != fld:
             raise ValueError(f"{where}: field {fld} is mapped from two columns")
         field_of[pos] = fld
-    for name, (pos, _) in header.items():
-        if name in fields and pos not in field_of and name not in field_of.values():
+    for name in fields:
+        if name in field_of.values():
+            continue
+        pos = head.find(name)
+        if pos is not None and pos not in field_of:
             field_of[pos] = name
-    for col in req.units:
-        if col not in header or header[col][0] not in field_of:
-            raise ValueError(f"{path}: {req.origin} units {col}={req.units[col]}: no mapped "
+    explicit_units: dict[int, str] = {}
+    for col, unit in req.units.items():
+        pos = head.find(col)
+        if pos is None or pos not in field_of:
+            raise ValueError(f"{path}: {req.origin} units {col}={unit}: no mapped "
                              f"column {col!r}; mapped columns: "
-                             f"{', '.join(repr(str(df.columns[p])) for p in field_of) or '(none)'}")
+                             f"{', '.join(repr(table.header[p]) for p in field_of) or '(none)'}")
+        explicit_units[pos] = unit
     column_of = {fld: pos for pos, fld in field_of.items()}
 
     constants: dict[str, float] = {}
@@ -285,48 +282,79 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
         if name in kind.choices and v not in kind.choices[name]:
             raise ValueError(f"{where}: {name} must be {_choice_text(kind.choices[name])}")
         constants[name] = v
+
+    sig = sigma_fields(fields)
+    sigma_info: dict[str, dict[str, Any]] = {}
+    replicate_of: dict[str, str] = {}   # σ field -> value field
+    for name, spec in req.sigma.items():
+        where = f"{path}: {req.origin} sigma {name}={spec}"
+        value_field = name if name in sig else next((v for v, s in sig.items() if s == name),
+                                                    None)
+        if value_field is None:
+            raise ValueError(f"{where}: no σ field for {name!r} in {req.kind}; allowed: "
+                             f"{', '.join(sig)}")
+        sfield = sig[value_field]
+        if sfield in column_of:
+            raise ValueError(f"{where}: {sfield} is also given by the file's "
+                             f"{colname(column_of[sfield])}; give it once")
+        if sfield in constants:
+            raise ValueError(f"{where}: {sfield} is also given by --set; give it once")
+        if isinstance(spec, str) and spec.strip().lower() == REPLICATES:
+            if value_field not in column_of:
+                raise ValueError(f"{where}: replicates need {value_field} from a column of the "
+                                 f"file (it is {'a constant' if value_field in constants else 'not given'})")
+            replicate_of[sfield] = value_field
+            continue
+        v = _condition(sfield, spec, fields[sfield], where)
+        if not v > 0:
+            raise ValueError(f"{where}: a standard uncertainty must be > 0, got {v:g} "
+                             f"{fields[sfield]}; or give {value_field}=replicates")
+        constants[sfield] = v
+        sigma_info[sfield] = {"method": "stated", "of": value_field, "given": str(spec),
+                              "value_si": v, "unit": fields[sfield]}
     for name, v in kind.defaults.items():
         if name not in column_of and name not in constants:
             constants[name] = v
 
-    missing = [f for f in kind.required if f not in column_of and f not in constants]
+    missing = [f for f in kind.required
+               if f not in column_of and f not in constants and f not in replicate_of]
     if missing:
         need = ", ".join(f"{f} ({fields[f]})" for f in missing)
+        hints = [_sigma_hint(v, s, fields[s]) for v, s in sig.items() if s in missing]
         raise ValueError(f"{path}: required field(s) missing for kind {req.kind}: {need}; map a "
-                         f"column (--map COLUMN=FIELD) or give a constant (--set FIELD=VALUE); "
-                         f"columns in the file: "
-                         f"{', '.join(repr(str(c)) for c in df.columns) or '(none)'}")
+                         f"column (--map COLUMN=FIELD) or give a constant (--set FIELD=VALUE)"
+                         f"{'; ' + '; '.join(hints) if hints else ''}; columns in the file: "
+                         f"{head.columns_text()}")
 
     factors: dict[int, tuple[float, str]] = {}
     for pos, fld in field_of.items():
-        name = str(df.columns[pos]).strip()
-        unit = req.units.get(name)
-        bare = next((h for h, (p, u) in header.items() if p == pos and u is not None), None)
-        if unit is None and bare is not None:
-            unit = req.units.get(bare)
-        origin = f"{req.origin} units"
-        if unit is None:
-            unit, origin = header[name][1] if header[name][1] is not None else None, "header"
-            if unit is None and bare is not None:
-                unit = header[bare][1]
-        if unit is None:
-            factors[pos] = (1.0, fields[fld])
+        in_header, in_row = head.unit.get(pos), table.units[pos]
+        if pos in explicit_units:
+            unit, origin = explicit_units[pos], f"{req.origin} units"
+        elif in_header is not None and in_row is not None and \
+                in_header.strip() != in_row.strip():
+            raise ValueError(f"{path}: {colname(pos)}: the header says unit {in_header!r} but "
+                             f"the units {line_word} ({table.read['units_line']}) says "
+                             f"{in_row!r}; give --units COLUMN=UNIT")
+        elif in_header is not None:
+            unit, origin = in_header, "header"
+        elif in_row is not None:
+            unit, origin = in_row, f"units {line_word} {table.read['units_line']}"
         else:
-            where = (f"{path}: {colname(pos)} (field {fld}, {fields[fld]}), unit from the "
-                     f"{origin}")
-            factors[pos] = (convert_unit(1.0, unit, fields[fld], where), unit)
+            factors[pos] = (1.0, fields[fld])
+            continue
+        where = f"{path}: {colname(pos)} (field {fld}, {fields[fld]}), unit from the {origin}"
+        factors[pos] = (convert_unit(1.0, unit, fields[fld], where), unit)
 
     rows: list[dict[str, float]] = []
     lines: list[int] = []
-    for idx in range(len(df)):
-        cells = df.iloc[idx]
-        if all(_cell(c)[1] == "an empty cell" for c in cells):
-            continue  # a blank line
-        line = idx + 2  # line 1 is the header
-        where = f"{path}, {'row' if excel else 'line'} {line}"
+    for cells, line in zip(table.rows, table.lines):
+        if all(table.number(c)[1] == "an empty cell" for c in cells):
+            continue  # a row of empty cells
+        where = f"{path}, {line_word} {line}"
         row: dict[str, float] = {}
         for pos, fld in field_of.items():
-            x, problem = _cell(cells.iloc[pos])
+            x, problem = table.number(cells[pos])
             if x is None:
                 raise ValueError(f"{where}, {colname(pos)} (field {fld}): {problem}")
             x *= factors[pos][0]
@@ -345,6 +373,86 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
 
     key_fields = [next((f for f in alts if f in column_of or f in constants), alts[-1])
                   for alts in kind.key]
+    for sfield, vfield in replicate_of.items():
+        sigma_info[sfield] = _replicate_sigma(path, line_word, rows, lines, sfield, vfield,
+                                              [f for f in key_fields if f != vfield
+                                               and (f in column_of or f in constants)], fields)
+    if not replicate_of:
+        _refuse_duplicates(rows, lines, key_fields, fields, column_of, colname, path, line_word)
+    for vfield, sfield in sig.items():
+        if sfield in sigma_info or not (vfield in column_of or vfield in constants):
+            continue
+        if sfield in column_of:
+            sigma_info[sfield] = {"method": "column", "of": vfield,
+                                  "column": table.header[column_of[sfield]]}
+        elif sfield in constants:
+            sigma_info[sfield] = {"method": "set", "of": vfield,
+                                  "given": str(req.conditions[sfield]),
+                                  "value_si": constants[sfield], "unit": fields[sfield]}
+        else:
+            sigma_info[sfield] = {"method": "none", "of": vfield}
+
+    param_names = {p.name for p in proto.params}
+    parameters = {k: v for k, v in constants.items() if k in param_names}
+    source = {
+        "file": path.name, "path": os.fspath(path), "sha256": sha256_of(path),
+        "sheet": table.read.get("sheet") if table.excel else None,
+        "kind": req.kind, "format": table.read["format"],
+        "read": dict(table.read),
+        "mapping": {fld: table.header[pos] for pos, fld in field_of.items()},
+        "units": {table.header[pos]: factors[pos][1] for pos in field_of},
+        "conditions": {k: req.conditions[k] for k in req.conditions},
+        "constants_si": constants,
+        "sigma": sigma_info,
+        "ignored_columns": [c for p, c in enumerate(table.header) if p not in field_of and c],
+        "lines": [lines[0], lines[-1]], "origin": req.origin,
+    }
+    return ImportedRun(req.kind, fields, rows, parameters, _bench_text(path, bench), source,
+                       table.describe())
+
+
+def _setting_text(key: tuple[float, ...], setting: Sequence[str], fields: Mapping[str, str]
+                  ) -> str:
+    return ", ".join(f"{f} = {v:g} {fields[f]}".rstrip() for f, v in zip(setting, key)) \
+        or "(no setting field)"
+
+
+def _replicate_sigma(path: Path, line_word: str, rows: list[dict[str, float]],
+                     lines: list[int], sfield: str, vfield: str, setting: list[str],
+                     fields: Mapping[str, str]) -> dict[str, Any]:
+    """Fill ``sfield`` of every row with the sample standard deviation (ddof 1) of ``vfield``
+    over the rows with the same ``setting``; refuse singletons and zero scatter."""
+    where = f"{path}: sigma {vfield}=replicates"
+    groups: dict[tuple[float, ...], list[int]] = {}
+    for i, row in enumerate(rows):
+        groups.setdefault(tuple(row[f] for f in setting), []).append(i)
+    singles = [k for k, idx in groups.items() if len(idx) == 1]
+    alternative = f"give --sigma {vfield}=VALUE[UNIT] instead"
+    if len(singles) == len(groups):
+        raise ValueError(f"{where}: no setting ({', '.join(setting) or 'none'}) is repeated; "
+                         f"replicates need at least 2 points per setting; {alternative}")
+    if singles:
+        shown = "; ".join(f"{_setting_text(k, setting, fields)} ({line_word} "
+                          f"{lines[groups[k][0]]})" for k in singles[:3])
+        raise ValueError(f"{where}: {len(singles)} setting(s) have only one point, e.g. "
+                         f"{shown}; replicates need at least 2 points per setting; "
+                         f"{alternative}")
+    for k, idx in groups.items():
+        s = statistics.stdev([rows[i][vfield] for i in idx])
+        if not s > 0:
+            raise ValueError(f"{where}: the {len(idx)} points at {_setting_text(k, setting, fields)}"
+                             f" ({line_word}s {', '.join(str(lines[i]) for i in idx)}) are "
+                             f"identical (scatter 0); {alternative}")
+        for i in idx:
+            rows[i][sfield] = s
+    sizes = [len(idx) for idx in groups.values()]
+    return {"method": "replicates", "of": vfield, "setting": list(setting),
+            "settings": len(groups), "points_per_setting": [min(sizes), max(sizes)], "ddof": 1}
+
+
+def _refuse_duplicates(rows: list[dict[str, float]], lines: list[int], key_fields: list[str],
+                       fields: Mapping[str, str], column_of: Mapping[str, int],
+                       colname: Any, path: Path, line_word: str) -> None:
     seen: dict[tuple[float, ...], int] = {}
     for row, line in zip(rows, lines):
         key = tuple(row.get(f, math.nan) for f in key_fields)
@@ -352,25 +460,10 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
             what = ", ".join(f"{f} = {v:g} {fields[f]}" for f, v in zip(key_fields, key))
             cols = ", ".join(colname(column_of[f]) if f in column_of else f"--set {f}"
                              for f in key_fields)
-            raise ValueError(f"{path}, {'row' if excel else 'line'} {line}: duplicated point "
-                             f"({cols}): {what} is already on {'row' if excel else 'line'} "
-                             f"{seen[key]}")
+            raise ValueError(f"{path}, {line_word} {line}: duplicated point ({cols}): {what} is "
+                             f"already on {line_word} {seen[key]} (repeated settings: give "
+                             f"--sigma FIELD=replicates)")
         seen[key] = line
-
-    param_names = {p.name for p in proto.params}
-    parameters = {k: v for k, v in constants.items() if k in param_names}
-    source = {
-        "file": path.name, "path": os.fspath(path), "sha256": sha256_of(path),
-        "sheet": (req.sheet if req.sheet is not None else "(first)") if excel else None,
-        "kind": req.kind, "format": "excel" if excel else path.suffix.lower().lstrip("."),
-        "mapping": {fld: str(df.columns[pos]).strip() for pos, fld in field_of.items()},
-        "units": {str(df.columns[pos]).strip(): factors[pos][1] for pos in field_of},
-        "conditions": {k: req.conditions[k] for k in req.conditions},
-        "constants_si": constants,
-        "ignored_columns": [str(c) for p, c in enumerate(df.columns) if p not in field_of],
-        "lines": [lines[0], lines[-1]], "origin": req.origin,
-    }
-    return ImportedRun(req.kind, fields, rows, parameters, _bench_text(path, bench), source)
 
 
 def _bench_text(path: Path, bench: Mapping[str, Any]) -> str:
@@ -407,10 +500,38 @@ def _table(raw: Any, where: str) -> dict[str, Any]:
     return dict(raw)
 
 
+#: spec keys of how a file is read (``header-row`` may also be spelled ``header_row``)
+_READ_KEYS = ("delimiter", "decimal", "encoding", "header_row", "skip_rows", "comment")
+
+
+def table_options(values: Mapping[str, Any], where: str) -> TableOptions:
+    """:class:`TableOptions` from spec or command-line values (``None``: not given)."""
+    out: dict[str, Any] = {}
+    for key in _READ_KEYS:
+        v = values.get(key)
+        if v is None:
+            continue
+        label = f"{where}: {key.replace('_', '-')}"
+        if key in ("header_row", "skip_rows"):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{label} = {v!r}: a whole number")
+        elif not isinstance(v, str):
+            raise ValueError(f"{label} = {v!r}: must be text")
+        if key == "delimiter":
+            v = parse_delimiter(str(v), label)
+        elif key == "decimal":
+            v = parse_decimal(str(v), label)
+        out[key] = v
+    opts = TableOptions(**out)
+    opts.check(where)
+    return opts
+
+
 def read_spec(spec_path: Path, defaults: ImportRequest | None = None) -> list[ImportRequest]:
     """The import requests of a TOML spec file: top-level ``kind``, ``sheet``, ``map``,
-    ``units``, ``set`` apply to every ``[[file]]`` (``path`` relative to the spec file), whose
-    own keys override them."""
+    ``units``, ``set``, ``sigma`` and the reading keys (``delimiter``, ``decimal``,
+    ``encoding``, ``header_row``, ``skip_rows``, ``comment``) apply to every ``[[file]]``
+    (``path`` relative to the spec file), whose own keys override them."""
     spec_path = Path(spec_path)
     if not spec_path.exists():
         raise FileNotFoundError(f"{spec_path}: no such spec file")
@@ -418,7 +539,10 @@ def read_spec(spec_path: Path, defaults: ImportRequest | None = None) -> list[Im
         raw = tomllib.loads(spec_path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{spec_path}: not valid TOML: {exc}") from None
-    allowed = {"kind", "sheet", "map", "units", "set", "file"}
+    except UnicodeDecodeError:
+        raise ValueError(f"{spec_path}: not UTF-8 text (a spec file is TOML, UTF-8)") from None
+    raw = {k.replace("-", "_"): v for k, v in raw.items()}
+    allowed = {"kind", "sheet", "map", "units", "set", "sigma", "file", *_READ_KEYS}
     unknown = sorted(set(raw) - allowed)
     if unknown:
         raise ValueError(f"{spec_path}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
@@ -430,17 +554,18 @@ def read_spec(spec_path: Path, defaults: ImportRequest | None = None) -> list[Im
         where = f"{spec_path}: file #{i}"
         if not isinstance(entry, dict):
             raise ValueError(f"{where} must be a table")
+        entry = {k.replace("-", "_"): v for k, v in entry.items()}
         bad = sorted(set(entry) - (allowed - {"file"} | {"path"}))
         if bad:
-            raise ValueError(f"{where}: unknown key(s) {bad}; allowed: path, kind, sheet, map, "
-                             f"units, set")
+            raise ValueError(f"{where}: unknown key(s) {bad}; allowed: path, "
+                             f"{', '.join(sorted(allowed - {'file'}))}")
         if not isinstance(entry.get("path"), str):
             raise ValueError(f"{where}: needs path = \"FILE\"")
         kind = entry.get("kind", raw.get("kind", defaults.kind if defaults else None))
         if not isinstance(kind, str):
             raise ValueError(f"{where}: needs kind (one of {', '.join(kinds())})")
         merged = {}
-        for key in ("map", "units", "set"):
+        for key in ("map", "units", "set", "sigma"):
             top = _table(raw.get(key), f"{spec_path}: {key}")
             own = _table(entry.get(key), f"{where}: {key}")
             merged[key] = {**top, **own}
@@ -448,12 +573,21 @@ def read_spec(spec_path: Path, defaults: ImportRequest | None = None) -> list[Im
             for k, v in merged[key].items():
                 if not isinstance(v, str):
                     raise ValueError(f"{where}: {key}.{k} must be text, got {v!r}")
+        for k, v in merged["sigma"].items():
+            if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+                raise ValueError(f"{where}: sigma.{k} must be \"VALUE UNIT\", a number in SI "
+                                 f"or \"replicates\", got {v!r}")
         sheet = entry.get("sheet", raw.get("sheet"))
+        if sheet is not None and (isinstance(sheet, bool) or not isinstance(sheet, (str, int))):
+            raise ValueError(f"{where}: sheet must be a name or a number, got {sheet!r}")
+        reading = {k: entry.get(k, raw.get(k)) for k in _READ_KEYS}
         out.append(ImportRequest(path=(spec_path.parent / entry["path"]), kind=kind,
                                  mapping=merged["map"], units=merged["units"],
                                  conditions=merged["set"],
                                  sheet=None if sheet is None else str(sheet),
-                                 origin=f"spec {spec_path.name} file #{i}"))
+                                 origin=f"spec {spec_path.name} file #{i}",
+                                 table=table_options(reading, where),
+                                 sigma=merged["sigma"]))
     return out
 
 
