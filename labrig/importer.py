@@ -511,7 +511,8 @@ def table_options(values: Mapping[str, Any], where: str) -> TableOptions:
         v = values.get(key)
         if v is None:
             continue
-        label = f"{where}: {key.replace('_', '-')}"
+        label = (f"--{key.replace('_', '-')}" if where == "command line" else
+                 f"{where}: {key}")
         if key in ("header_row", "skip_rows"):
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ValueError(f"{label} = {v!r}: a whole number")

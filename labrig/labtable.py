@@ -83,8 +83,9 @@ class TableOptions:
                 self.skip_rows < 0:
             raise ValueError(f"{where}: skip-rows {self.skip_rows!r}: a count >= 0")
         if self.header_row is not None and self.skip_rows:
-            raise ValueError(f"{where}: give header-row or skip-rows, not both (header-row N "
-                             f"skips the N-1 lines above the header)")
+            raise ValueError(f"{where}: give --header-row or --skip-rows (spec: header_row, "
+                             f"skip_rows), not both; header-row N skips the N-1 lines above "
+                             f"the header")
         if len(self.comment) > 1 or (self.comment and (self.comment.isalnum() or
                                                        self.comment in ".,-+[(")):
             raise ValueError(f"{where}: comment {self.comment!r}: one character that cannot "
@@ -390,28 +391,30 @@ def _inconsistent_message(path: Path, numbered: list[tuple[int, str]],
                           delimiter: str | None) -> str:
     """Where a file stops fitting ``delimiter`` (or the most likely separator), with a hint."""
     cands = [delimiter] if delimiter is not None else [";", "\t", ",", WHITESPACE]
-    best, best_counts, best_mode, best_agree = cands[0], [1], 1, -1.0
-    for d in cands:
-        counts = [len(_split(line, d)) for _, line in numbered]
-        data = counts[1:] or counts
-        mode = max(set(data), key=data.count)
-        agree = data.count(mode) / len(data) + (0.5 if mode >= 2 else 0.0)
-        if agree > best_agree:
-            best, best_counts, best_mode, best_agree = d, counts, mode, agree
-    name = DELIMITER_NAMES[best] if best is not None else "none"
-    head_line, head_n = numbered[0][0], best_counts[0]
-    if head_n != best_mode and best_mode >= 2:
-        nxt = next((numbered[i][0] for i, c in enumerate(best_counts) if c == best_mode),
-                   head_line)
-        return (f"{path}, line {head_line}: {head_n} field(s) (separator {name}) but most lines "
-                f"have {best_mode}; a title above the header? if the header is on line {nxt}, "
-                f"try --header-row {nxt}")
-    bad = next(((n, c) for (n, _), c in zip(numbered, best_counts) if c != head_n), None)
-    if bad is None:
-        return f"{path}: can't tell the separator; give --delimiter"
-    return (f"{path}, line {bad[0]}: {bad[1]} field(s) but the header (line {head_line}) has "
-            f"{head_n} (separator {name}); a comment line? give --comment CHAR, or "
-            f"--delimiter if the separator is another")
+    split = {d: [len(_split(line, d)) for _, line in numbered] for d in cands}
+    best: tuple[float, str | None, list[int]] | None = None
+    for d, counts in split.items():
+        if counts[0] >= 2:
+            agree = sum(c == counts[0] for c in counts) / len(counts)
+            if best is None or agree > best[0]:
+                best = (agree, d, counts)
+    head_line = numbered[0][0]
+    if best is not None and best[0] >= 0.5:
+        _, d, counts = best
+        n, c = next((n, c) for (n, _), c in zip(numbered, counts) if c != counts[0])
+        return (f"{path}, line {n}: {c} field(s) but the header (line {head_line}) has "
+                f"{counts[0]} (separator {DELIMITER_NAMES.get(d or '', 'none')}); a comment "
+                f"line? give --comment CHAR, or --delimiter if the separator is another")
+    for d, counts in split.items():
+        data = [c for c in counts[1:] if c >= 2]
+        if counts[0] < 2 and data:
+            mode = max(sorted(set(data)), key=data.count)
+            nxt = next(n for (n, _), c in zip(numbered, counts) if c == mode)
+            return (f"{path}, line {head_line}: {counts[0]} field(s) (separator "
+                    f"{DELIMITER_NAMES.get(d or '', 'none')}) but line {nxt} has {mode}; a "
+                    f"title above the header? if the header is on line {nxt}, try "
+                    f"--header-row {nxt}")
+    return f"{path}: can't tell the separator; give --delimiter"
 
 
 def _hint(numbered: list[tuple[int, str]], path: Path) -> str:
@@ -447,8 +450,14 @@ def _read_text(path: Path, opts: TableOptions) -> LabTable:
         delim_how = "option"
         counts = [len(_split(t, delimiter)) for _, t in numbered]
         if any(c != counts[0] for c in counts):
-            raise ValueError(_inconsistent_message(path, numbered, delimiter) +
-                             _hint(numbered, path))
+            hint = _hint(numbered, path)
+            if not hint:
+                raise ValueError(_inconsistent_message(path, numbered, delimiter))
+            bad = next(n for (n, _), c in zip(numbered, counts) if c != counts[0])
+            raise ValueError(f"{path}, line {bad}: the lines do not split into the same number "
+                             f"of columns with --delimiter {DELIMITER_NAMES[delimiter]} (line "
+                             f"{numbered[0][0]}: {counts[0]}, line {bad}: "
+                             f"{counts[[n for n, _ in numbered].index(bad)]}){hint}")
     else:
         try:
             delimiter = detect_delimiter([t for _, t in numbered])
@@ -602,6 +611,10 @@ def read_table(path: Path, opts: TableOptions | None = None) -> LabTable:
     return table
 
 
+def _nth(pos: int, excel: bool) -> str:
+    return f"column {excel_letter(pos)}" if excel else f"column {pos + 1}"
+
+
 def _check_rows(t: LabTable) -> None:
     n = len(t.header)
     seen: dict[str, int] = {}
@@ -610,9 +623,10 @@ def _check_rows(t: LabTable) -> None:
             continue
         if name in seen:
             first = seen[name]
-            raise ValueError(f"{t.path}, {t.line_word} {t.read['header_line']}: columns "
-                             f"{first + 1} and {pos + 1} have the same header {name!r}; rename "
-                             f"one (labrig does not guess which is meant)")
+            raise ValueError(f"{t.path}, {t.line_word} {t.read['header_line']}: "
+                             f"{_nth(first, t.excel)} and {_nth(pos, t.excel)} have the same "
+                             f"header {name!r}; rename one (labrig does not guess which is "
+                             f"meant)")
         seen[name] = pos
     for i, (row, line) in enumerate(zip(t.rows, t.lines)):
         if len(row) > n:
