@@ -78,7 +78,8 @@ BENCH_SETTINGS: dict[str, str] = {"load_cell_resolution_n": "N", "load_cell_nois
                                   "motor": ""}
 
 _HEADER_UNIT = re.compile(r"^(.*?)\s*[\[(]([^\[\]()]*)[\])]\s*$")
-_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)\s*(.*?)\s*$")
+_NUMBER_UNIT = re.compile(
+    r"^\s*([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)\s*(.*?)\s*$")
 #: ``--sigma FIELD=replicates``: the sample standard deviation of the points repeating a setting
 REPLICATES = "replicates"
 
@@ -301,8 +302,9 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
             raise ValueError(f"{where}: {sfield} is also given by --set; give it once")
         if isinstance(spec, str) and spec.strip().lower() == REPLICATES:
             if value_field not in column_of:
+                how = "a constant" if value_field in constants else "not given"
                 raise ValueError(f"{where}: replicates need {value_field} from a column of the "
-                                 f"file (it is {'a constant' if value_field in constants else 'not given'})")
+                                 f"file (it is {how})")
             replicate_of[sfield] = value_field
             continue
         v = _condition(sfield, spec, fields[sfield], where)
@@ -413,7 +415,8 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
 
 def _setting_text(key: tuple[float, ...], setting: Sequence[str], fields: Mapping[str, str]
                   ) -> str:
-    return ", ".join(f"{f} = {v:g} {fields[f]}".rstrip() for f, v in zip(setting, key)) \
+    return ", ".join(f"{f} = {v:g} {fields[f] if fields[f] != '1' else ''}".rstrip()
+                     for f, v in zip(setting, key)) \
         or "(no setting field)"
 
 
@@ -440,8 +443,9 @@ def _replicate_sigma(path: Path, line_word: str, rows: list[dict[str, float]],
     for k, idx in groups.items():
         s = statistics.stdev([rows[i][vfield] for i in idx])
         if not s > 0:
-            raise ValueError(f"{where}: the {len(idx)} points at {_setting_text(k, setting, fields)}"
-                             f" ({line_word}s {', '.join(str(lines[i]) for i in idx)}) are "
+            at = ", ".join(str(lines[i]) for i in idx)
+            raise ValueError(f"{where}: the {len(idx)} points at "
+                             f"{_setting_text(k, setting, fields)} ({line_word}s {at}) are "
                              f"identical (scatter 0); {alternative}")
         for i in idx:
             rows[i][sfield] = s

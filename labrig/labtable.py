@@ -400,11 +400,11 @@ def _inconsistent_message(path: Path, numbered: list[tuple[int, str]],
                 best = (agree, d, counts)
     head_line = numbered[0][0]
     if best is not None and best[0] >= 0.5:
-        _, d, counts = best
-        n, c = next((n, c) for (n, _), c in zip(numbered, counts) if c != counts[0])
+        _, best_d, best_counts = best
+        n, c = next((n, c) for (n, _), c in zip(numbered, best_counts) if c != best_counts[0])
         return (f"{path}, line {n}: {c} field(s) but the header (line {head_line}) has "
-                f"{counts[0]} (separator {DELIMITER_NAMES.get(d or '', 'none')}); a comment "
-                f"line? give --comment CHAR, or --delimiter if the separator is another")
+                f"{best_counts[0]} (separator {DELIMITER_NAMES.get(best_d or '', 'none')}); a "
+                f"comment line? give --comment CHAR, or --delimiter if the separator is another")
     for d, counts in split.items():
         data = [c for c in counts[1:] if c >= 2]
         if counts[0] < 2 and data:
@@ -455,7 +455,7 @@ def _read_text(path: Path, opts: TableOptions) -> LabTable:
                 raise ValueError(_inconsistent_message(path, numbered, delimiter))
             bad = next(n for (n, _), c in zip(numbered, counts) if c != counts[0])
             raise ValueError(f"{path}, line {bad}: the lines do not split into the same number "
-                             f"of columns with --delimiter {DELIMITER_NAMES[delimiter]} (line "
+                             f"of columns with --delimiter {DELIMITER_NAMES[opts.delimiter]} (line "
                              f"{numbered[0][0]}: {counts[0]}, line {bad}: "
                              f"{counts[[n for n, _ in numbered].index(bad)]}){hint}")
     else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from labrig.importer import (ImportRequest, import_files, kinds, parse_pairs, read_spec,
                              table_options)
@@ -100,10 +101,10 @@ def run_import(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sigma_text(how: dict[str, object]) -> str:
+def _sigma_text(how: dict[str, Any]) -> str:
     if how["method"] == "stated":
         return f"stated for {how['of']}: {how['given']} ({how['value_si']:g} {how['unit']})"
-    lo, hi = how["points_per_setting"]  # type: ignore[misc]
+    lo, hi = how["points_per_setting"]
     per = f"{lo}" if lo == hi else f"{lo}-{hi}"
     return (f"replicates: sample standard deviation over {how['settings']} settings "
-            f"({', '.join(how['setting'])}; {per} points each)")  # type: ignore[arg-type]
+            f"({', '.join(how['setting'])}; {per} points each)")
