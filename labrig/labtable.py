@@ -161,6 +161,8 @@ def _classify(text: str) -> tuple[str, str] | None:
         return "integer", ""
     if "." in t and "," in t:
         return ("thousands", "?") if re.match(r"^[-+]?[0-9][0-9.,]*[0-9]$", t) else None
+    if _NUMBER["."].match(t) and "." not in t:
+        return "integer", ""            # an exponent without a mark: 5e-324
     for m in ".,":
         if _GROUPED[m].match(t):
             return ("thousands", m) if t.count(m) > 1 else ("grouped", m)
