@@ -14,7 +14,7 @@ import csv
 import datetime as _dt
 import math
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -223,36 +223,46 @@ def _why_not(text: str, decimal: str) -> str:
     return f"{text!r} is not a number"
 
 
-def detect_decimal(cells: Iterable[tuple[Any, str]], delimiter: str | None) -> str | None:
-    """The decimal mark of text cells ``(cell, where)``: ``'.'`` or ``','``; None when no cell
-    has one. ``ValueError`` when the cells mix both or only ``1,000``-like cells would decide."""
-    first: dict[str, tuple[str, str]] = {}
-    grouped: tuple[str, str, str] | None = None
+def detect_decimal(cells: Iterable[tuple[Any, Any]], delimiter: str | None) -> str | None:
+    """The decimal mark of text cells ``(cell, where)`` (``where``: text, or a function giving
+    it): ``'.'`` or ``','``; None when no cell has one. ``ValueError`` when the cells mix both
+    or only ``1,000``-like cells would decide."""
+    first: dict[str, tuple[str, Any]] = {}
+    grouped: tuple[str, Any, str] | None = None
     for value, where in cells:
         if not isinstance(value, str):
+            continue
+        if first:
+            if ("," if "." in first else ".") not in value:
+                continue
+        elif "." not in value and "," not in value:
             continue
         kind = _classify(value)
         if kind is None:
             continue
-        if kind[0] == "decimal":
-            first.setdefault(kind[1], (value.strip(), where))
+        if kind[0] == "decimal" and kind[1] not in first:
+            first[kind[1]] = (value.strip(), where)
         elif kind[0] == "grouped" and grouped is None:
             grouped = (value.strip(), where, kind[1])
+        if len(first) == 2:
+            break
     if len(first) == 2:
         (p, pw), (c, cw) = first["."], first[","]
-        raise ValueError(f"{cw}: {c!r} has a decimal comma but {pw} has a decimal point "
-                         f"({p!r}); give --decimal '.' or --decimal ',' (and fix the other)")
+        raise ValueError(f"{_text(cw)}: {c!r} has a decimal comma but {_text(pw)} has a decimal "
+                         f"point ({p!r}); give --decimal '.' or --decimal ',' (and fix the "
+                         f"other)")
     if first:
         return next(iter(first))
     if grouped is not None:
         text, where, m = grouped
-        if delimiter == "," and m == ",":  # cannot happen: a ',' splits the cell
-            return "."
-        if delimiter == "," and m == ".":
+        if delimiter == ",":
             return "."   # a comma-separated file cannot use decimal commas
-        value = text.replace(m, "")
-        return _refuse_grouped(text, where, m, value)
+        return _refuse_grouped(text, _text(where), m, text.replace(m, ""))
     return None
+
+
+def _text(where: Any) -> str:
+    return str(where()) if callable(where) else str(where)
 
 
 def _refuse_grouped(text: str, where: str, m: str, value: str) -> str:
@@ -508,12 +518,17 @@ def _decimal(path: Path, body: list[list[Any]], lines: list[int], header: list[s
         return opts.decimal, "option"
     word = "row" if excel else "line"
 
-    def cells() -> Iterable[tuple[Any, str]]:
+    def where(n: int, pos: int) -> Callable[[], str]:
+        def text() -> str:
+            name = header[pos] if pos < len(header) else ""
+            col = f"column {name!r}" + (f" ({excel_letter(pos)})" if excel else "")
+            return f"{path}, {word} {n}, {col}"
+        return text
+
+    def cells() -> Iterable[tuple[Any, Callable[[], str]]]:
         for row, n in zip(body, lines):
             for pos, c in enumerate(row):
-                name = header[pos] if pos < len(header) else ""
-                col = f"column {name!r}" + (f" ({excel_letter(pos)})" if excel else "")
-                yield c, f"{path}, {word} {n}, {col}"
+                yield c, where(n, pos)
 
     m = detect_decimal(cells(), delimiter)
     if m is None:
