@@ -75,13 +75,15 @@ class TableOptions:
 
     def check(self, where: str) -> None:
         """Refuse options that cannot apply (``where`` names their origin)."""
+        cli = where == "command line"
+        head, skip = ("--header-row ", "--skip-rows ") if cli else ("header_row = ", "skip_rows = ")
         if self.header_row is not None and (isinstance(self.header_row, bool) or
                                             not isinstance(self.header_row, int) or
                                             self.header_row < 1):
-            raise ValueError(f"{where}: header-row {self.header_row!r}: a line number >= 1")
+            raise ValueError(f"{where}: {head}{self.header_row!r}: a line number >= 1")
         if isinstance(self.skip_rows, bool) or not isinstance(self.skip_rows, int) or \
                 self.skip_rows < 0:
-            raise ValueError(f"{where}: skip-rows {self.skip_rows!r}: a count >= 0")
+            raise ValueError(f"{where}: {skip}{self.skip_rows!r}: a count >= 0")
         if self.header_row is not None and self.skip_rows:
             raise ValueError(f"{where}: give --header-row or --skip-rows (spec: header_row, "
                              f"skip_rows), not both; header-row N skips the N-1 lines above "
@@ -382,10 +384,13 @@ class _Content:
 
 def _content(path: Path, lines: list[str], opts: TableOptions) -> _Content:
     start = (opts.header_row - 1) if opts.header_row is not None else opts.skip_rows
+    if not any(s.strip() for s in lines):
+        raise ValueError(f"{path}: the file is empty")
     if start >= len(lines) or not any(s.strip() for s in lines[start:]):
         what = f"header-row {opts.header_row}" if opts.header_row else \
-            f"skip-rows {opts.skip_rows}" if opts.skip_rows else "the file"
-        raise ValueError(f"{path}: nothing to read ({what}; the file has {len(lines)} lines)")
+            f"skip-rows {opts.skip_rows}"
+        raise ValueError(f"{path}: nothing to read below {what} (the file has {len(lines)} "
+                         f"lines)")
     out: list[tuple[int, str]] = []
     for i, line in enumerate(lines[start:], start=start + 1):
         is_header = opts.header_row is not None and i == opts.header_row
