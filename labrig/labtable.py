@@ -484,6 +484,9 @@ def _read_text(path: Path, opts: TableOptions) -> LabTable:
                                  f"--delimiter") from None
             raise ValueError(_inconsistent_message(path, numbered, None)) from None
         delim_how = "detected"
+    if opts.comment and opts.comment == delimiter:
+        raise ValueError(f"{path}: the comment character {opts.comment!r} is also the "
+                         f"separator; give another --comment (or --comment '')")
     rows = [_split(t, delimiter) for _, t in numbered]
     header, units, body, lines, units_line = _header_units(rows, [n for n, _ in numbered])
     decimal, dec_how = _decimal(path, body, lines, header, opts, delimiter, excel=False)
@@ -590,13 +593,15 @@ def _read_excel(path: Path, opts: TableOptions) -> LabTable:
     filled = [[c is not None and c != "" for c in r] for r in rows]
     used = max((p for r in filled for p, f in enumerate(r) if f), default=0) + 1
     rows = [r[:used] for r in rows]
-    head_n = sum(filled[0][:used])
-    if opts.header_row is None and len(rows) > 1 and head_n == 1 and sum(filled[1][:used]) > 1:
-        nxt = numbered[1][0]
-        raise ValueError(f"{path}: row {numbered[0][0]} of sheet {name!r} has one filled cell "
-                         f"({rows[0][filled[0].index(True)]!r}) but row {nxt} has "
-                         f"{sum(filled[1][:used])}: a title above the header? try "
-                         f"--header-row {nxt}")
+    widths = [sum(f[:used]) for f in filled]
+    mode = max(sorted(set(widths[1:])), key=widths[1:].count) if len(rows) > 1 else 0
+    if opts.header_row is None and widths[0] < mode:
+        # the header is the first row as wide as most rows below it
+        nxt = numbered[next(i for i, w in enumerate(widths) if w >= mode)][0]
+        raise ValueError(f"{path}: row {numbered[0][0]} of sheet {name!r} has {widths[0]} "
+                         f"filled cell(s) ({rows[0][filled[0].index(True)]!r}) but most rows "
+                         f"have {mode}: a title above the header? if the header is row {nxt}, "
+                         f"try --header-row {nxt}")
     header, units, body, lines, units_line = _header_units(rows, [n for n, _ in numbered])
     for row, n in zip(body, lines):
         for pos, c in enumerate(row):
@@ -639,6 +644,10 @@ def _nth(pos: int, excel: bool) -> str:
 
 def _check_rows(t: LabTable) -> None:
     n = len(t.header)
+    if all(t.number(c)[0] is not None for c in t.header if c) and any(t.header):
+        raise ValueError(f"{t.path}, {t.line_word} {t.read['header_line']}: the header is "
+                         f"numbers ({', '.join(repr(c) for c in t.header[:3])}...); labrig needs "
+                         f"a header row naming the columns (add one, or give --header-row N)")
     seen: dict[str, int] = {}
     for pos, name in enumerate(t.header):
         if not name:

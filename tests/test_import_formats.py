@@ -165,6 +165,10 @@ def test_excel_title_block_units_row_and_sheet_by_number(tmp_path, capsys):
     out = tmp_path / "lab.h5"
     code = _import(src, out, *PRE_MAP, "--sheet", "2")
     _one_error_line(capsys, code, str(src), "row 1", "title above the header", "--header-row 3")
+    _book(tmp_path / "two.xlsx", {"s": [["Messung"], ["Datum", "3.5.2024"], ["F0", "v", "dv"],
+                                        [1.0, 2.5, 0.1], [2.0, 2.7, 0.1]]})
+    code = _import(tmp_path / "two.xlsx", out, *PRE_MAP)
+    _one_error_line(capsys, code, "row 1", "most rows have 3", "--header-row 3")
     code = _import(src, out, *PRE_MAP, "--sheet", "3")
     _one_error_line(capsys, code, str(src), "no sheet '3'", "1 'Notizen'", "2 'Messung'")
     assert not out.exists()
@@ -227,6 +231,10 @@ REFUSED = {
                                  ["not both"]),
     "bad delimiter option": (b"F0,v,dv\n1,2,0.1\n", ".csv", [*PRE_MAP, "--delimiter", "|"],
                              ["--delimiter '|'", "allowed"]),
+    "no header": (b"1,2.5,0.1\n2,2.7,0.1\n", ".csv", PRE_MAP,
+                  ["line 1", "the header is numbers", "a header row"]),
+    "comment is the separator": (b"F0;v;dv\n1;2;3\n", ".csv", [*PRE_MAP, "--comment", ";"],
+                                 ["comment character ';' is also the separator"]),
     "old xls": (b"\xd0\xcf\x11\xe0", ".xls", PRE_MAP, [".xls is not read", ".xlsx"]),
     "extra field": (b"F0,v,dv\n1,2,0.1\n2,3,0.1,7\n", ".csv", [*PRE_MAP, "--delimiter", ","],
                     ["line 3"]),

@@ -94,7 +94,7 @@ def test_an_import_declaration_naming_no_column_is_refused():
 
 def test_the_importer_names_no_protocol():
     names = [n for n in registered_protocols()]
-    for module in ("labrig/importer.py", "labrig/commands/imports.py"):
+    for module in ("labrig/importer.py", "labrig/labtable.py", "labrig/commands/imports.py"):
         text = (ROOT / module).read_text()
         found = [n for n in names if re.search(rf"\b{n}\b", text)]
         assert not found, f"{module} names {found}"
