@@ -17,7 +17,7 @@ import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 __all__ = ["TableOptions", "LabTable", "read_table", "parse_number", "detect_delimiter",
            "detect_decimal", "parse_delimiter", "parse_decimal", "unit_token", "TEXT_SUFFIXES",
@@ -259,7 +259,7 @@ def detect_decimal(cells: Iterable[tuple[Any, Any]], delimiter: str | None) -> s
         text, where, m = grouped
         if delimiter == ",":
             return "."   # a comma-separated file cannot use decimal commas
-        return _refuse_grouped(text, _text(where), m, text.replace(m, ""))
+        _refuse_grouped(text, _text(where), m, text.replace(m, ""))
     return None
 
 
@@ -267,7 +267,7 @@ def _text(where: Any) -> str:
     return str(where()) if callable(where) else str(where)
 
 
-def _refuse_grouped(text: str, where: str, m: str, value: str) -> str:
+def _refuse_grouped(text: str, where: str, m: str, value: str) -> NoReturn:
     raise ValueError(f"{where}: {text!r} could be {value} with a thousands separator or "
                      f"{text.replace(m, '.')} with a decimal {'comma' if m == ',' else 'point'}, "
                      f"and no other cell tells; give --decimal {m!r} if {m!r} is the decimal "
@@ -434,7 +434,7 @@ def _inconsistent_message(path: Path, numbered: list[tuple[int, str]],
     return f"{path}: can't tell the separator; give --delimiter"
 
 
-def _hint(numbered: list[tuple[int, str]], path: Path) -> str:
+def _hint(numbered: list[tuple[int, str]]) -> str:
     """``; looks like ';'-separated with decimal commas; try --delimiter ';' --decimal ','``
     when detection would read the file, else ``""``."""
     lines = [t for _, t in numbered]
@@ -467,7 +467,7 @@ def _read_text(path: Path, opts: TableOptions) -> LabTable:
         delim_how = "option"
         counts = [len(_split(t, delimiter)) for _, t in numbered]
         if any(c != counts[0] for c in counts):
-            hint = _hint(numbered, path)
+            hint = _hint(numbered)
             if not hint:
                 raise ValueError(_inconsistent_message(path, numbered, delimiter))
             bad = next(n for (n, _), c in zip(numbered, counts) if c != counts[0])

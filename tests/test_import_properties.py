@@ -121,3 +121,28 @@ def test_a_generated_file_reads_back_cell_for_cell(tmp_path_factory, table, enco
 def test_hypothesis_is_the_installed_one():
     import hypothesis
     assert hypothesis.__version__ >= "6"
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.floats(min_value=-1e9, max_value=1e9), st.booleans()),
+                min_size=1, max_size=8), marks)
+def test_an_excel_sheet_of_numbers_and_number_texts_reads_back(tmp_path_factory, cells, mark):
+    import openpyxl
+
+    path = Path(tmp_path_factory.mktemp("x")) / "t.xlsx"
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    ws.append(["Titel der Messung"])
+    ws.append(["x", "y"])
+    # a cell stored as a number, or as text written with the decimal mark
+    for x, as_text in cells:
+        ws.append([x, repr(x).replace(".", mark) if as_text else x])
+    wb.save(path)
+    t = read_table(path, TableOptions(header_row=2, decimal=mark))
+    assert t.header == ["x", "y"]
+    got = [[t.number(c)[0] for c in row] for row in t.rows]
+    # openpyxl stores a number cell with Excel's 15-17 significant digits; text cells exactly
+    assert [g[0] for g in got] == pytest.approx([x for x, _ in cells], rel=1e-15, abs=0)
+    assert [g[1] for g in got] == pytest.approx([x for x, _ in cells], rel=1e-15, abs=0)
+    assert all(g[1] == x for g, (x, as_text) in zip(got, cells) if as_text)
