@@ -240,12 +240,14 @@ class Fit:
 
 
 def fit_archive(path: PathLike, runs: list[str] | None = None, motor: str | None = None, *,
-                write: bool = True, **kwargs: Any) -> Fit:
+                write: bool = True, progress: bool | str = True, **kwargs: Any) -> Fit:
     """Fit the model to the archive at ``path`` (:func:`labrig.fit.fit_archive`; ``write``:
-    store the result in the archive, so figures draw the fitted model)."""
+    store the result in the archive, so figures draw the fitted model; ``progress``: the fit's
+    stages as a bar with an ETA in a notebook or on a terminal, True or ``"bar"``; ``"lines"``;
+    False or ``"none"``)."""
     from labrig.fit import fit_archive as _fit
 
-    return Fit(_fit(path, runs, motor, write=write, **kwargs), Path(path))
+    return Fit(_fit(path, runs, motor, write=write, progress=progress, **kwargs), Path(path))
 
 
 def open_archive(path: PathLike, mode: str = "r") -> Any:

@@ -18,6 +18,59 @@ from typing import Any, TextIO
 from labrig.run.engine import RunEngine, RunEvent, RunResult, protocol_total
 from labrig.run.protocol import campaign_protocols
 
+#: the campaign's stages after its runs, as told to a ``stage(name, detail)`` observer
+STAGES = ("fitting", "report", "done")
+
+
+class ProgressLines:
+    """Progress as one line per event on ``stream`` (default ``sys.stderr``): a run started,
+    each point (k of planned, elapsed, ETA), its end; with ``protocols`` and ``planned`` (a
+    campaign's) the campaign's count too."""
+
+    def __init__(self, stream: TextIO | None = None, protocols: tuple[str, ...] = (),
+                 planned: dict[str, int] | None = None) -> None:
+        self.stream = stream
+        self.protocols = tuple(protocols)
+        self.planned = dict(planned or {})
+        self.total = sum(self.planned.values())
+        self.done = 0
+        self._t0 = time.monotonic()
+        self._first = 0
+
+    def _say(self, text: str) -> None:
+        print(text, file=self.stream or sys.stderr, flush=True)
+
+    def __call__(self, event: RunEvent) -> None:
+        where = f"{event.protocol} {event.run}"
+        if event.protocol in self.protocols:
+            k = self.protocols.index(event.protocol) + 1
+            where = f"campaign {k}/{len(self.protocols)} {where}"
+        if event.kind == "started":
+            self.total += _measured_in_run(event) - self.planned.get(event.protocol, 0)
+            self.planned[event.protocol] = _measured_in_run(event)
+            self._t0, self._first = time.monotonic(), event.index
+            self._say(f"{where}: started at point {event.index} of {event.total or '?'}")
+        elif event.kind == "point":
+            self.done += 1
+            n = event.index + 1
+            elapsed = time.monotonic() - self._t0
+            eta = ""
+            if event.total:  # from this session's points (a resumed run starts past 0)
+                eta = f", ETA {elapsed / max(1, n - self._first) * (event.total - n):.0f} s"
+            extra = f"; campaign {self.done}/{self.total} points" if self.protocols else ""
+            self._say(f"{where}: point {n}/{event.total or '?'} ({elapsed:.1f} s{eta}){extra}")
+        elif event.kind == "finished":
+            self.total -= self.planned.get(event.protocol, 0) - (event.index - self._first)
+            if event.status != "complete":  # the campaign stops: the later protocols are not run
+                self.total = self.done
+            self._say(f"{where}: {event.status}, {event.index} points")
+
+
+def _measured_in_run(event: RunEvent) -> int:
+    """Points a ``started`` run will measure: its total less those already in the archive (a
+    resumed run), 1 when the protocol does not know its total."""
+    return max(0, int(event.total) - int(event.index)) if event.total else 1
+
 
 class CampaignProgress:
     """One progress bar for the whole campaign through ``tqdm.auto`` (a widget in Jupyter, a
@@ -33,6 +86,7 @@ class CampaignProgress:
         self.protocols, self.planned = tuple(protocols), dict(planned)
         self.total = sum(self.planned.values())
         self.done = 0
+        self._first = 0  # the current run's first point index (past 0 when resumed)
         self._bar: Any = None
 
     def __call__(self, event: RunEvent) -> None:
@@ -46,13 +100,21 @@ class CampaignProgress:
                              bar_format=self.BAR_FORMAT, dynamic_ncols=True, leave=True)
         bar = self._bar
         if event.kind == "started":
+            # a resumed run measures only what its archive lacks
+            self.total += _measured_in_run(event) - self.planned.get(event.protocol, 0)
+            self.planned[event.protocol] = _measured_in_run(event)
+            self._first = event.index
+            bar.total = self.total
             bar.set_description_str(desc)
         elif event.kind == "point":
             self.done += 1
             bar.update(1)
         elif event.kind == "finished":
-            # a protocol that stopped early (e.g. at the stall) leaves its planned rest undone
-            self.total -= self.planned.get(event.protocol, event.index) - event.index
+            # a protocol that stopped early (e.g. at the stall) leaves its planned rest undone;
+            # one that did not complete ends the campaign, whose later protocols are not run
+            self.total -= self.planned.get(event.protocol, 0) - (event.index - self._first)
+            if event.status != "complete":
+                self.total = self.done
             bar.total = self.total
             bar.refresh()
             if k == len(self.protocols) or event.status != "complete":
@@ -72,20 +134,27 @@ class CampaignResult:
 
 
 def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = None,
-                 out: str | Path, seed: int | None = None, progress: bool = True,
+                 out: str | Path, seed: int | None = None, progress: bool | str = True,
                  fit: bool = True, report: bool = True,
                  overrides: dict[str, dict[str, Any]] | None = None,
                  extra_observers: list[Any] | None = None) -> CampaignResult:
     """Run the campaign's protocols, fit the model to the archive and write the report beside
     it.
 
-    ``overrides`` maps a protocol name to parameter values (validated before anything starts);
-    ``extra_observers``: more run engine subscribers (e.g. the live view's); one with a ``plan``
-    attribute (a dict) gets the planned points per protocol.
+    ``progress``: True or ``"bar"`` (one tqdm bar for the runs, then the fit's, with ETAs;
+    silent when stderr is not a terminal), ``"lines"`` (a line per point and per fit stage on
+    stderr), False or ``"none"``. ``overrides`` maps a protocol name to parameter values
+    (validated before anything starts); ``extra_observers``: more run engine subscribers (e.g.
+    the live view's); one with a ``plan`` attribute (a dict) gets the planned points per
+    protocol, one with a ``stage(name, detail)`` method the campaign's stages after the runs
+    (:data:`STAGES`: ``fitting``, its detail the fit's own stage, then ``report``, ``done``).
     """
+    from labrig.fit.progress import progress_mode
+
     from labrig import store
     from labrig.bench import connect
 
+    mode = progress_mode(progress)  # before anything starts
     t_start = time.monotonic()
     overrides = overrides or {}
     classes = campaign_protocols()
@@ -106,11 +175,15 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
         raise
     wall: dict[str, float] = {"connect": time.monotonic() - t_start}
     planned = {p.name: protocol_total(p) or 1 for p in protocols}
-    observers: list[Any] = [CampaignProgress(names, planned)] if progress else []
+    observers: list[Any] = {"bar": [CampaignProgress(names, planned)],
+                            "lines": [ProgressLines(None, names, planned)]}.get(mode, [])
+    staged: list[Any] = []  # observers told the campaign's stages
     for obs in extra_observers or []:
         owner = getattr(obs, "__self__", obs)
         if isinstance(getattr(owner, "plan", None), dict):
             owner.plan.update(planned)
+        if callable(getattr(owner, "stage", None)):
+            staged.append(owner)
         observers.append(obs)
     results: list[RunResult] = []
     try:
@@ -127,14 +200,19 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
     result = CampaignResult(out, results, wall_s=wall)
     if fit and all(r.status == "complete" for r in results):
         t = time.monotonic()
+        _tell_stage(staged, "fitting", mode)
         try:
-            from labrig.fit import fit_archive
-            result.fit = fit_archive(out, write=True)
+            from labrig.fit import FitProgress, fit_archive
+
+            listeners = [lambda name, detail: _tell_stage(
+                staged, "fitting", "none", f"{name}: {detail}" if detail else name)]
+            result.fit = fit_archive(out, write=True, progress=FitProgress(mode, None, listeners))
         except (ImportError, ValueError, RuntimeError) as exc:
             result.fit_error = str(exc)
         wall["fit"] = time.monotonic() - t
     if report and not any(r.status == "aborted" for r in results):
         t = time.monotonic()
+        _tell_stage(staged, "report", mode)
         try:
             from labrig.report import write_report
             result.report = write_report(out, out.with_name(out.stem + "-report"))
@@ -142,4 +220,17 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
             result.fit_error += f"\nreport: {exc}"
         wall["report"] = time.monotonic() - t
     wall["total"] = time.monotonic() - t_start
+    if results and all(r.status == "complete" for r in results):
+        failed = f"; {result.fit_error.strip().splitlines()[0]}" if result.fit_error else ""
+        _tell_stage(staged, "done", mode, f"{wall['total']:.1f} s{failed}")
     return result
+
+
+def _tell_stage(staged: list[Any], name: str, mode: str, detail: str = "") -> None:
+    """Campaign stage ``name`` starts: each of ``staged`` is told, a line said in ``lines``
+    mode."""
+    if mode == "lines":
+        print(f"campaign: {name}" + (f": {detail}" if detail else ""), file=sys.stderr,
+              flush=True)
+    for owner in staged:
+        owner.stage(name, detail)

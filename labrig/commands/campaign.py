@@ -11,6 +11,7 @@ import datetime as _dt
 from pathlib import Path
 
 from labrig.commands import plain
+from labrig.commands.progress_option import add_progress_arguments
 from labrig.run.protocol import campaign_protocols
 
 
@@ -22,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sim", action="store_true", help="use emulators for every instrument")
     p.add_argument("--out", help="archive file (default: data/runs/campaign-<UTC time>.h5)")
     p.add_argument("--seed", type=int, help="simulation noise seed")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
+    add_progress_arguments(p, "the runs' points, then the fit's stages")
     p.add_argument("--wire-log", metavar="FILE", help="log every byte to and from each "
                    "instrument and every step to FILE (appended); each run's archive group "
                    "keeps its part (dataset wire_log)")
@@ -49,7 +50,7 @@ def campaign_command(args: argparse.Namespace) -> int:
     with wirelog.record_option(getattr(args, "wire_log", None)), \
             live_view(args.live, title="labrig campaign") as view:
         result = run_campaign(args.bench, sim=True if args.sim else None, out=out,
-                              seed=args.seed, progress=not args.quiet,
+                              seed=args.seed, progress=args.progress,
                               extra_observers=[view.observer] if view is not None else [])
     print(f"archive {result.archive}")
     for run in result.runs:

@@ -1,6 +1,6 @@
 """``labrig fit FILE [--runs RUN ...] [--motor NAME|FILE] [--scheduler ADDRESS]
-[--contact-margin FRACTION] [--json] [--no-write]``: fit the motor model to an archive's runs
-and store the result in the file's ``fits`` group.
+[--contact-margin FRACTION] [--json] [--no-write] [--progress {bar,lines,none}|--quiet]``:
+fit the motor model to an archive's runs and store the result in the file's ``fits`` group.
 
 Prints a table of value ± sigma, unit and identifiability verdict per parameter (with the
 simulated truth and the deviation in sigma and % beside it for simulated runs) and the reduced
@@ -20,6 +20,7 @@ import math
 import sys
 
 from labrig.commands import plain
+from labrig.commands.progress_option import add_progress_arguments
 from labrig.run.protocol import fit_protocols
 
 #: exit status of a fit that failed (bad input exits 2)
@@ -52,6 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "contact-force amplitude dF (default 0.02: full-contact points only; 1 "
                         "uses every point, for a motor whose contact loss is smooth, e.g. bench)")
     p.add_argument("-v", "--verbose", action="store_true", help="log the fit's passes")
+    add_progress_arguments(p, "the fit's stages (data, scan, starts, local passes, ...)")
     p.set_defaults(func=run_fit)
 
 
@@ -69,6 +71,8 @@ def run_fit(args: argparse.Namespace) -> int:
     client = scheduler_client(args.scheduler) if args.scheduler else None
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("labrig fit: %(message)s"))
+    if args.progress == "lines":  # the stage lines are printed once, by the display
+        handler.addFilter(lambda record: not hasattr(record, "fit_stage"))
     logger = logging.getLogger("labrig.fit")
     logger.addHandler(handler)
     level = logger.level
@@ -76,7 +80,8 @@ def run_fit(args: argparse.Namespace) -> int:
     try:
         result = fit_archive(args.file, runs=args.runs, motor=args.motor, options=options,
                              write=not args.no_write, name=args.name,
-                             allow_poor=args.allow_poor, client=client)
+                             allow_poor=args.allow_poor, client=client,
+                             progress=args.progress)
     except FitFailedError as exc:
         print(exc.result.format_table())
         print(f"labrig: error: {exc} (not stored; --allow-poor keeps it)", file=sys.stderr)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from labrig.commands import plain
+from labrig.commands.progress_option import add_progress_arguments
 from labrig.run.engine import RunResult
 from labrig.run.protocol import campaign_protocols, protocol_class, registered_protocols
 
@@ -23,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="set a protocol parameter (SI units; repeatable)")
     p.add_argument("--resume", metavar="FILE", help="continue the interrupted run in FILE")
     p.add_argument("--seed", type=int, help="simulation noise seed")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_arguments(p, "the run's points")
     p.add_argument("--wire-log", metavar="FILE", help="log every byte to and from each "
                    "instrument and every step to FILE (appended); the run's archive group "
                    "keeps its part (dataset wire_log)")
@@ -76,8 +77,9 @@ def _run_command(args: argparse.Namespace) -> int:
         out = Path(args.resume)
         with live_view(args.live) as view:
             result = resume_run(out, bench_file=args.bench, sim=sim, seed=args.seed,
-                                progress=not args.quiet, protocol=args.protocol,
-                                observers=[view.observer] if view is not None else None)
+                                progress=args.progress == "bar", protocol=args.protocol,
+                                observers=[*_line_observers(args),
+                                           *([view.observer] if view is not None else [])])
     else:
         if not args.protocol:
             raise ValueError("name a protocol (see `labrig list`) or give --resume FILE")
@@ -91,7 +93,8 @@ def _run_command(args: argparse.Namespace) -> int:
         try:
             proto.check_bench(bench)  # drive levels vs the bench's limits: nothing written yet
             with store.open(out, "a") as archive, live_view(args.live) as view:
-                engine = RunEngine(bench, archive, progress=not args.quiet)
+                engine = RunEngine(bench, archive, progress=args.progress == "bar",
+                                   observers=_line_observers(args))
                 if view is not None:
                     engine.subscribe(view.observer)
                 result = engine.run(proto)
@@ -101,6 +104,13 @@ def _run_command(args: argparse.Namespace) -> int:
     for key, value in result.summary.items():
         print(f"  {key} = {value:.6g}" if isinstance(value, float) else f"  {key} = {value}")
     return report_run_end(result, out)
+
+
+def _line_observers(args: argparse.Namespace) -> list:
+    """With ``--progress lines``: the observer that prints a line per point."""
+    from labrig.campaign import ProgressLines
+
+    return [ProgressLines()] if args.progress == "lines" else []
 
 
 def report_run_end(result: RunResult, out: Path) -> int:

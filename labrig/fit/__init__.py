@@ -15,12 +15,15 @@ from __future__ import annotations
 import os
 from typing import Any
 
+from labrig.fit import progress as fit_progress
 from labrig.fit.data import FitData, LoadCellSpec, load_fit_data
 from labrig.fit.engine import MODEL_VERSION, FitOptions, fit_data
+from labrig.fit.progress import FitProgress
 from labrig.fit.result import FitResult, ParameterEstimate
 
 __all__ = ["fit_archive", "fit_data", "FitFailedError", "load_fit_data", "write_fit_result", "FitData",
-           "FitOptions", "FitResult", "ParameterEstimate", "LoadCellSpec", "MODEL_VERSION"]
+           "FitOptions", "FitResult", "ParameterEstimate", "LoadCellSpec", "MODEL_VERSION",
+           "FitProgress"]
 
 
 def write_fit_result(path: str | os.PathLike[str], result: FitResult, name: str | None = None
@@ -54,7 +57,7 @@ class FitFailedError(RuntimeError):
 def fit_archive(path: str | os.PathLike[str], runs: list[str] | None = None,
                 motor: str | None = None, *, options: FitOptions | None = None,
                 write: bool = False, name: str | None = None, allow_poor: bool = False,
-                client: Any = None) -> FitResult:
+                client: Any = None, progress: bool | str | FitProgress = True) -> FitResult:
     """Fit the runs of the archive at ``path``.
 
     ``runs``: run names (default every ``complete`` run of a protocol with a ``fit_role``);
@@ -64,8 +67,12 @@ def fit_archive(path: str | os.PathLike[str], runs: list[str] | None = None,
     A failed fit (no degrees of freedom, most points left out, reduced chi-squared far from 1)
     raises :class:`FitFailedError` and is not stored, unless ``allow_poor`` (then it is
     returned, and stored with ``write``, with ``result.failures`` set). ``client``: a Dask
-    client for the global search. ``ValueError`` for a file without suitable runs, a named run
-    that is not complete or of another protocol.
+    client for the global search. ``progress``: the stages' display (:mod:`labrig.fit.progress`):
+    True or ``"bar"`` (a tqdm bar with an ETA on a terminal or in a notebook, silent
+    otherwise), ``"lines"`` (one line per stage on stderr), False or ``"none"``, or a
+    :class:`~labrig.fit.progress.FitProgress`; the stages are logged on ``labrig.fit`` at INFO
+    in any case. ``ValueError`` for a file without suitable runs, a named run that is not
+    complete or of another protocol.
     """
     from labrig import store
 
@@ -74,9 +81,12 @@ def fit_archive(path: str | os.PathLike[str], runs: list[str] | None = None,
     if write:  # before the fit's minutes, not after
         store.check_writable(path, "; labrig fit stores its result in the archive (--no-write "
                                    "fits without storing it)")
-    with store.open(path, "r") as archive:
-        data = load_fit_data(archive, runs=runs, motor=motor)
-    result = fit_data(data, options, client=client)
+    with fit_progress.display(progress):
+        fit_progress.plan(options or FitOptions())
+        fit_progress.stage("data", os.fspath(path))
+        with store.open(path, "r") as archive:
+            data = load_fit_data(archive, runs=runs, motor=motor)
+        result = fit_data(data, options, client=client)
     if result.failed and not allow_poor:
         raise FitFailedError(result)
     if write:

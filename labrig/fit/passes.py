@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from labrig.fit import progress
 from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups
 from labrig.fit.problem import Problem, amplitude_selection, velocity_selection
@@ -55,6 +56,7 @@ def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
             return u, x, problem, amp_reasons, vel_reasons
         seen.append(selection)
         robust = robust_first and k == 0
+        progress.stage("local pass", f"{k + 1}, {amp_rows.size} + {used.size} points")
         lo, hi = problem.bounds()
         res = least_squares(problem.residual, np.clip(problem.x0, lo, hi), jac=problem.jacobian,
                             bounds=(lo, hi), method="trf", x_scale=problem.x_scale(),

@@ -48,6 +48,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import qmc
 
+from labrig.fit import progress
 from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, amplitude_model_m
 from labrig.fit.problem import amplitude_selection, velocity_selection
@@ -311,6 +312,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             u = u0.copy()
             u[sobol] = lo_b[sobol] + (hi_b[sobol] - lo_b[sobol]) * s
             cands.append(u)
+    progress.stage("scan", f"{len(cands)} candidates")
     costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds)
     n_eval = len(cands)
     costs = _usable_first(par, data, profiled, costs, dims.size, float(opts.contact_margin))
@@ -323,6 +325,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             break
         if all(np.max(np.abs(profiled[k][dims] - s[dims]) / span) > 0.05 for s in starts):
             starts.append(profiled[k])
+    progress.stage("starts", f"{len(starts)} short local fits")
     ends = _refine_all(par, data, starts, dims, opts, spc, client)
     c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds)
     c2 = _usable_first(par, data, p2, c2, dims.size, float(opts.contact_margin))

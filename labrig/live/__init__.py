@@ -248,6 +248,11 @@ class LiveView:
 
     __call__ = observer
 
+    def stage(self, name: str, detail: str = "") -> None:
+        """A campaign's stage after its runs (``fitting``, ``report``, ``done``:
+        :data:`labrig.campaign.STAGES`; ``detail``: e.g. the fit's own stage) for the page."""
+        self._push({"type": "stage", "stage": name, "detail": detail, "t_wall_s": time.time()})
+
 
 @contextmanager
 def live_view(port: int | None, *, title: str = "labrig") -> Iterator[LiveView | None]:

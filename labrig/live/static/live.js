@@ -2,7 +2,8 @@
 "use strict";
 const NS = "http://www.w3.org/2000/svg";
 const live = { messages: [], received: [], points: [], spec: null, run: null,
-               started_ms: 0, plan: {}, campaign_done: 0, closed: false };
+               started_ms: 0, plan: {}, measure: {}, campaign_done: 0, closed: false,
+               stage: null };
 window.labrigLive = live;
 const $ = (id) => document.getElementById(id);
 
@@ -107,7 +108,7 @@ function progress(done, total) {
   $("elapsed").textContent = elapsed.toFixed(1);
   $("eta").textContent = (total && done) ? (elapsed / done * (total - done)).toFixed(1) + " s" : "–";
   $("bar").style.width = (total ? Math.min(100, 100 * done / total) : 0) + "%";
-  const ctotal = Object.values(live.plan).reduce((a, b) => a + b, 0);
+  const ctotal = campaignTotal();
   if (ctotal) {
     $("campaign-box").style.display = "";
     const names = Object.keys(live.plan), k = names.indexOf(live.protocol) + 1;
@@ -115,6 +116,31 @@ function progress(done, total) {
       live.campaign_done + " / " + ctotal + " points";
     $("cbar").style.width = Math.min(100, 100 * live.campaign_done / ctotal) + "%";
   }
+}
+
+// points the campaign will measure: the plan, less what a resumed run already had, a run's
+// undone rest once it ended, and every later protocol once one did not complete
+function campaignTotal() {
+  return Object.keys(live.plan).reduce((a, k) => a + (live.measure[k] ?? live.plan[k]), 0);
+}
+
+function campaignEnded(m) {
+  const names = Object.keys(live.plan), k = names.indexOf(m.protocol);
+  if (k < 0) return;
+  live.measure[m.protocol] = live.points.length;
+  if (m.status !== "complete") for (const later of names.slice(k + 1)) live.measure[later] = 0;
+}
+
+// the campaign's stages after its runs (fitting, report, done)
+const STAGE_TEXT = { fitting: "fitting the model", report: "writing the report",
+                     done: "campaign complete" };
+
+function stage(m) {
+  live.stage = m.stage;
+  const st = $("status");
+  st.className = m.stage === "done" ? "done" : "";
+  st.textContent = (STAGE_TEXT[m.stage] || m.stage) + (m.detail ? " — " + m.detail : "");
+  $("stage").textContent = m.stage;
 }
 
 function handle(m) {
@@ -127,6 +153,8 @@ function handle(m) {
     if (m.plan && Object.keys(m.plan).length) live.plan = m.plan;
     Object.assign(live, { run: m.run, protocol: m.protocol, spec: m.spec, units: m.units,
                           instruments: m.instruments, points: [], started_ms: m.t_wall_s * 1000 });
+    if (m.protocol in live.plan && m.total) live.measure[m.protocol] = m.total - m.index;
+    $("stage").textContent = "measuring";
     $("protocol").textContent = m.protocol; $("run").textContent = "(" + m.run + ")";
     st.className = ""; st.textContent = "running";
     readings(null); progress(m.index, m.total); draw();
@@ -136,9 +164,12 @@ function handle(m) {
     live.points.push(m); live.campaign_done += 1;
     readings(m.values); progress(m.index + 1, m.total); draw();
   } else if (m.type === "finished") {
+    campaignEnded(m);
     progress(m.index, m.total);
     st.className = m.status === "complete" ? "done" : "bad";
     st.textContent = m.run + " " + m.status;
+  } else if (m.type === "stage") {
+    stage(m);
   } else if (m.type === "closed") {
     live.closed = true;
     st.textContent += " — finished; the live view has stopped";
