@@ -63,7 +63,8 @@ class ProgressLines:
             self.total -= self.planned.get(event.protocol, 0) - (event.index - self._first)
             if event.status != "complete":  # the campaign stops: the later protocols are not run
                 self.total = self.done
-            self._say(f"{where}: {event.status}, {event.index} points")
+            extra = f"; campaign {self.done}/{self.total} points" if self.protocols else ""
+            self._say(f"{where}: {event.status}, {event.index} points{extra}")
 
 
 def _measured_in_run(event: RunEvent) -> int:
@@ -175,8 +176,11 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
         raise
     wall: dict[str, float] = {"connect": time.monotonic() - t_start}
     planned = {p.name: protocol_total(p) or 1 for p in protocols}
-    observers: list[Any] = {"bar": [CampaignProgress(names, planned)],
-                            "lines": [ProgressLines(None, names, planned)]}.get(mode, [])
+    observers: list[Any] = []
+    if mode == "bar":
+        observers.append(CampaignProgress(names, planned))
+    elif mode == "lines":
+        observers.append(ProgressLines(None, names, planned))
     staged: list[Any] = []  # observers told the campaign's stages
     for obs in extra_observers or []:
         owner = getattr(obs, "__self__", obs)
