@@ -77,7 +77,7 @@ def test_sse_stream_shows_fitting_then_report_after_the_runs(campaign):
     # the fit's own stages as the detail of "fitting", in the procedure's order
     details = [m["detail"].split(":")[0] for m in stages if m["stage"] == "fitting"][1:]
     n_passes = sum(isinstance(p["pass"], int) for p in result.fit.info["passes"])
-    assert details == ["data", "scan", "starts"] + ["local pass"] * n_passes
+    assert details == ["scan", "starts"] + ["local pass"] * n_passes
     assert kinds[-1] == "closed"
     with store.open(path) as a:
         assert [f["name"] for f in a.fits()] == ["fit-0001"]   # the fit ran during "fitting"

@@ -51,7 +51,7 @@ def test_cli_prints_one_line_per_stage_with_lines(small, capsys):
     search = info["passes"][0]
     n_passes = sum(isinstance(p["pass"], int) for p in info["passes"])
     assert search["pass"] == "global search" and n_passes >= 1
-    assert _stages(lines) == ["data", "scan", "starts"] + ["local pass"] * n_passes + ["done"]
+    assert _stages(lines) == ["scan", "starts"] + ["local pass"] * n_passes + ["done"]
     assert f"labrig fit: scan: {search['candidates']} candidates" in captured.err
     assert f"labrig fit: starts: {search['starts']} short local fits" in captured.err
     assert f"labrig fit: local pass: {n_passes}, " in captured.err
@@ -81,9 +81,11 @@ def test_stages_logged_at_info(small, caplog):
     assert all(r.levelno == logging.INFO and r.name == "labrig.fit" for r in records)
     n_passes = sum(isinstance(p["pass"], int) for p in result.info["passes"])
     assert n_passes == 1                                   # FAST allows one pass
-    assert [r.fit_stage for r in records] == ["data", "scan", "starts", "local pass"]
-    assert records[1].getMessage() == "scan: 3 candidates"  # 2 Sobol points and the nominal
-    assert records[0].getMessage() == f"data: {small}"
+    assert [r.fit_stage for r in records] == ["scan", "starts", "local pass"]
+    assert records[0].getMessage() == "scan: 3 candidates"  # 2 Sobol points and the nominal
+    one = result.info["passes"][-1]  # the pass's own record of the points it used
+    assert records[2].getMessage() == (f"local pass: 1, {one['n_amplitude']} + "
+                                       f"{one['n_velocity']} points")
 
 
 def test_bar_on_a_terminal_shows_the_stage_and_an_eta(small):
@@ -95,7 +97,7 @@ def test_bar_on_a_terminal_shows_the_stage_and_an_eta(small):
     frames = text.replace("\n", "\r").split("\r")
     assert any(f.startswith("fit: scan: 3 candidates:") and "ETA" in f for f in frames)
     assert frames[-2].startswith("fit: done: 100%")        # closed full, then a newline
-    assert shown == ["data", "scan", "starts", "local pass"]
+    assert shown == ["scan", "starts", "local pass"]
 
 
 def test_bar_is_silent_when_not_a_terminal(small):
@@ -105,23 +107,23 @@ def test_bar_is_silent_when_not_a_terminal(small):
 
 
 def test_bar_total_drops_planned_stages_that_never_came_and_adds_unplanned_ones():
-    """Weights by hand: data 0.2, scan 5, starts 12, three passes of 5 planned (32.2); two
+    """Weights by hand: scan 5, starts 12, three passes of 5 planned (32); two
     passes come, then an unplanned ladder step of weight 1 (the third pass stays planned
     until the fit ends)."""
     w = fit_progress.STAGE_WEIGHTS
     out = Tty()
     with fit_progress.display(FitProgress("bar", out)) as shown:
         fit_progress.plan(FitOptions())
-        assert shown.total == pytest.approx(w["data"] + w["scan"] + w["starts"]
+        assert shown.total == pytest.approx(w["scan"] + w["starts"]
                                             + 3 * w["local pass"])
-        for name in ("data", "scan", "starts", "local pass", "local pass"):
+        for name in ("scan", "starts", "local pass", "local pass"):
             fit_progress.stage(name)
-        assert shown.done == pytest.approx(w["data"] + w["scan"] + w["starts"]
+        assert shown.done == pytest.approx(w["scan"] + w["starts"]
                                            + w["local pass"])
         fit_progress.stage("ladder", "+ rail friction")    # a new stage: one call, weight 1
-        assert shown.total == pytest.approx(w["data"] + w["scan"] + w["starts"]
+        assert shown.total == pytest.approx(w["scan"] + w["starts"]
                                             + 3 * w["local pass"] + 1.0)
-    assert shown.done == shown.total == pytest.approx(w["data"] + w["scan"] + w["starts"]
+    assert shown.done == shown.total == pytest.approx(w["scan"] + w["starts"]
                                                       + 2 * w["local pass"] + 1.0)
     assert [s[0] for s in shown.stages][-1] == "ladder"
     assert "fit: ladder: + rail friction" in out.getvalue()
@@ -130,10 +132,10 @@ def test_bar_total_drops_planned_stages_that_never_came_and_adds_unplanned_ones(
 def test_no_search_plan_drops_the_scan():
     with fit_progress.display(FitProgress("none")) as shown:
         fit_progress.plan(FitOptions(global_search=False, max_passes=1))
-        fit_progress.stage("data")
+        assert shown.total == fit_progress.STAGE_WEIGHTS["local pass"]
         fit_progress.stage("local pass")
-    assert shown.total == pytest.approx(fit_progress.STAGE_WEIGHTS["data"]
-                                        + fit_progress.STAGE_WEIGHTS["local pass"])
+        fit_progress.stage("local pass")   # the second adds its weight
+    assert shown.total == 2 * fit_progress.STAGE_WEIGHTS["local pass"]
 
 
 def test_interrupted_fit_closes_the_display_as_interrupted():

@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "contact-force amplitude dF (default 0.02: full-contact points only; 1 "
                         "uses every point, for a motor whose contact loss is smooth, e.g. bench)")
     p.add_argument("-v", "--verbose", action="store_true", help="log the fit's passes")
-    add_progress_arguments(p, "the fit's stages (data, scan, starts, local passes, ...)")
+    add_progress_arguments(p, "the fit's stages (scan, starts, local passes, ...)")
     p.set_defaults(func=run_fit)
 
 

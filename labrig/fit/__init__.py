@@ -81,11 +81,11 @@ def fit_archive(path: str | os.PathLike[str], runs: list[str] | None = None,
     if write:  # before the fit's minutes, not after
         store.check_writable(path, "; labrig fit stores its result in the archive (--no-write "
                                    "fits without storing it)")
-    with fit_progress.display(progress):
+    fit_progress.progress_mode(progress)  # a bad value before anything is read
+    with store.open(path, "r") as archive:
+        data = load_fit_data(archive, runs=runs, motor=motor)
+    with fit_progress.display(progress):  # bad input (above) shows no display
         fit_progress.plan(options or FitOptions())
-        fit_progress.stage("data", os.fspath(path))
-        with store.open(path, "r") as archive:
-            data = load_fit_data(archive, runs=runs, motor=motor)
         result = fit_data(data, options, client=client)
     if result.failed and not allow_poor:
         raise FitFailedError(result)

@@ -33,8 +33,7 @@ log = logging.getLogger("labrig.fit")
 #: the displays: ``bar`` (tqdm), ``lines`` (one line per stage) or ``none``
 PROGRESS_MODES = ("bar", "lines", "none")
 #: share of a typical fit's wall time per stage (bar units; a stage not listed weighs 1)
-STAGE_WEIGHTS: dict[str, float] = {"data": 0.2, "scan": 5.0, "starts": 12.0,
-                                   "local pass": 5.0}
+STAGE_WEIGHTS: dict[str, float] = {"scan": 5.0, "starts": 12.0, "local pass": 5.0}
 #: local passes a fit is expected to take (up to ``FitOptions.max_passes``; most settle in 2-3)
 EXPECTED_PASSES = 3
 
@@ -56,21 +55,21 @@ def stage(name: str, detail: str = "") -> None:
 
 def plan(options: Any) -> None:
     """Tell the active display which stages a fit with ``options``
-    (:class:`labrig.fit.FitOptions`) expects: the data, the global scan and its starts (with
+    (:class:`labrig.fit.FitOptions`) expects: the global scan and its starts (with
     ``global_search``), ``EXPECTED_PASSES`` local passes (at most ``max_passes``)."""
     current = _current.get()
     if current is None:
         return
-    names = ["data"]
-    if getattr(options, "global_search", True):
-        names += ["scan", "starts"]
+    names = ["scan", "starts"] if getattr(options, "global_search", True) else []
     names += ["local pass"] * min(EXPECTED_PASSES, int(getattr(options, "max_passes", 4)))
     current.expect(names)
 
 
-def progress_mode(progress: bool | str | None) -> str:
+def progress_mode(progress: bool | str | FitProgress | None) -> str:
     """A ``progress`` argument as one of ``PROGRESS_MODES``: True is ``bar``, False and None
     ``none``; another value is a ValueError naming the allowed ones."""
+    if isinstance(progress, FitProgress):
+        return progress.mode
     if progress is True:
         return "bar"
     if progress is False or progress is None:
