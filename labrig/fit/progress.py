@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -83,9 +84,15 @@ def progress_mode(progress: bool | str | FitProgress | None) -> str:
 class FitProgress:
     """The display of one fit: ``mode`` ``bar``, ``lines`` or ``none`` on ``stream`` (default
     ``sys.stderr``); ``listeners`` are called with each stage's name and detail whatever the
-    mode (e.g. the live page's)."""
+    mode (e.g. the live page's). Within a stage the bar moves on every ``TICK_S`` at the pace
+    of the stages done so far (at most ``INSIDE_STAGE`` of the stage's weight), so its elapsed
+    time and ETA stay current during a long stage."""
 
     BAR_FORMAT = ("{desc}: {percentage:3.0f}%|{bar}| [{elapsed}, ETA {remaining}]")
+    #: seconds between two refreshes of the bar within a stage
+    TICK_S = 0.5
+    #: share of its weight a stage in progress may show before it ends
+    INSIDE_STAGE = 0.9
 
     def __init__(self, mode: str = "bar", stream: TextIO | None = None,
                  listeners: Sequence[Listener] = ()) -> None:
@@ -98,8 +105,12 @@ class FitProgress:
         #: (name, detail, start in s since the display began) of each stage so far
         self.stages: list[tuple[str, str, float]] = []
         self._t0 = time.monotonic()
+        self._done_at = 0.0  # when the last stage ended (s since the display began)
         self._open = False  # a stage in progress, its weight not yet counted as done
         self._bar: Any = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
 
     @property
     def current(self) -> str:
@@ -108,57 +119,77 @@ class FitProgress:
 
     def expect(self, names: Sequence[str]) -> None:
         """Add planned stages (in order) to the total."""
-        self.planned += list(names)
-        self.total += sum(_weight(n) for n in names)
-        if self._bar is not None:
-            self._bar.total = self.total
-            self._bar.refresh()
+        with self._lock:
+            self.planned += list(names)
+            self.total += sum(_weight(n) for n in names)
+            self._show()
 
     def enter(self, name: str, detail: str = "") -> None:
         """Stage ``name`` starts: the previous one is done; planned stages before the first
         planned ``name`` were skipped; an unplanned ``name`` adds its weight."""
-        self._complete_current()
-        if name in self.planned:
-            k = self.planned.index(name)
-            self.total -= sum(_weight(n) for n in self.planned[:k])
-            del self.planned[:k + 1]
-        else:
-            self.total += _weight(name)
-        now = time.monotonic() - self._t0
-        self.stages.append((name, detail, now))
-        self._open = True
-        text = f"{name}: {detail}" if detail else name
-        if self.mode == "lines":
-            print(f"labrig fit: {text} ({now:.1f} s)", file=self.stream or sys.stderr,
-                  flush=True)
-        elif self.mode == "bar":
-            bar = self._ensure_bar()
-            bar.total = max(self.total, self.done)
-            bar.set_description_str(f"fit: {text}")
+        with self._lock:
+            self._complete_current()
+            if name in self.planned:
+                k = self.planned.index(name)
+                self.total -= sum(_weight(n) for n in self.planned[:k])
+                del self.planned[:k + 1]
+            else:
+                self.total += _weight(name)
+            now = time.monotonic() - self._t0
+            self.stages.append((name, detail, now))
+            self._open = True
+            text = f"{name}: {detail}" if detail else name
+            if self.mode == "lines":
+                print(f"labrig fit: {text} ({now:.1f} s)", file=self.stream or sys.stderr,
+                      flush=True)
+            elif self.mode == "bar":
+                self._ensure_bar().set_description_str(f"fit: {text}", refresh=False)
+                self._show()
         for listener in self.listeners:
             listener(name, detail)
 
     def close(self, status: str = "done") -> None:
         """The fit ended (``status``: ``done`` or why not): the bar full at what was done."""
-        self._complete_current()
-        self.total = self.done
-        elapsed = time.monotonic() - self._t0
-        if self.mode == "lines":
-            print(f"labrig fit: {status} ({elapsed:.1f} s)", file=self.stream or sys.stderr,
-                  flush=True)
-        if self._bar is not None:
-            self._bar.total = self.done
-            self._bar.set_description_str(f"fit: {status}")
-            self._bar.close()
-            self._bar = None
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
+        with self._lock:
+            self._complete_current()
+            self.total = self.done
+            elapsed = time.monotonic() - self._t0
+            if self.mode == "lines":
+                print(f"labrig fit: {status} ({elapsed:.1f} s)", file=self.stream or sys.stderr,
+                      flush=True)
+            if self._bar is not None:
+                self._bar.set_description_str(f"fit: {status}", refresh=False)
+                self._show()
+                self._bar.close()
+                self._bar = None
 
     def _complete_current(self) -> None:
         if self._open:
-            w = _weight(self.current)
-            self.done += w
-            if self._bar is not None:
-                self._bar.update(w)
+            self.done += _weight(self.current)
+            self._done_at = time.monotonic() - self._t0
         self._open = False
+
+    def _show(self) -> None:
+        """Bring the bar to what is done, plus the estimated part of the stage in progress."""
+        bar = self._bar
+        if bar is None:
+            return
+        n = self.done
+        if self._open and self.done > 0 and self._done_at > 0:
+            pace = self.done / self._done_at  # weight per second so far
+            since = time.monotonic() - self._t0 - self.stages[-1][2]
+            n += min(self.INSIDE_STAGE * _weight(self.current), pace * since)
+        bar.total = max(self.total, n)
+        bar.n = n
+        bar.refresh()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.TICK_S):
+            with self._lock:
+                self._show()
 
     def _ensure_bar(self) -> Any:
         if self._bar is None:
@@ -166,7 +197,11 @@ class FitProgress:
 
             self._bar = tqdm(total=self.total, desc="fit", file=self.stream or sys.stderr,
                              disable=None, bar_format=self.BAR_FORMAT, dynamic_ncols=True,
-                             leave=True)
+                             leave=True, smoothing=0)
+            if not self._bar.disable:
+                self._ticker = threading.Thread(target=self._tick, name="labrig-fit-progress",
+                                                daemon=True)
+                self._ticker.start()
         return self._bar
 
 
