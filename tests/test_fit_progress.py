@@ -149,3 +149,31 @@ def test_interrupted_fit_closes_the_display_as_interrupted():
     assert lines[-1].startswith("labrig fit: interrupted (")
     fit_progress.stage("scan")  # no display any more: only logged, nothing printed
     assert out.getvalue().splitlines() == lines
+
+
+def test_bar_is_a_widget_in_a_notebook(small, tmp_path):
+    """In a real kernel (nbclient + ipykernel) the fit's bar is a Jupyter widget, ending at
+    "done"."""
+    import nbformat
+    from nbclient import NotebookClient
+
+    code = ("import labrig\nfrom labrig.fit import FitOptions\n"
+            f"fit = labrig.fit_archive({str(small)!r}, write=False, options=FitOptions("
+            "search_points=2, search_starts=1, search_refine_nfev=2, max_passes=1, "
+            "max_nfev=3, viscous='fixed'))")
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(code)])
+    NotebookClient(nb, timeout=240, kernel_name="python3",
+                   resources={"metadata": {"path": str(tmp_path)}}).execute()
+    outputs = nb.cells[0].outputs
+    assert not [o for o in outputs if o.output_type == "error"], outputs
+    widgets = [o for o in outputs
+               if "application/vnd.jupyter.widget-view+json" in o.get("data", {})]
+    assert len(widgets) == 1, outputs
+    states = nb.metadata.get("widgets", {}).get(
+        "application/vnd.jupyter.widget-state+json", {}).get("state", {})
+    values = [s["state"].get("value") for s in states.values()]
+    texts = [v.replace("\u2007", " ") for v in values if isinstance(v, str)]
+    assert any(t.startswith("fit: done: 100%") for t in texts), texts
+    # the bar's end: scan, starts and FAST's one pass, by their weights
+    w = fit_progress.STAGE_WEIGHTS
+    assert w["scan"] + w["starts"] + w["local pass"] in values
