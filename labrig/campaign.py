@@ -150,10 +150,9 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
     protocol, one with a ``stage(name, detail)`` method the campaign's stages after the runs
     (:data:`STAGES`: ``fitting``, its detail the fit's own stage, then ``report``, ``done``).
     """
-    from labrig.fit.progress import progress_mode
-
     from labrig import store
     from labrig.bench import connect
+    from labrig.fit.progress import progress_mode
 
     mode = progress_mode(progress)  # before anything starts
     t_start = time.monotonic()
