@@ -10,6 +10,7 @@ import threading
 import urllib.request
 
 import pytest
+from selenium.webdriver.support.ui import WebDriverWait
 
 from labrig import store
 from labrig.campaign import STAGES, CampaignProgress, ProgressLines, run_campaign
@@ -58,6 +59,9 @@ def campaign(tmp_path_factory):
         finally:
             view.close()
         reader.join(timeout=30)
+        # the page has the stream's last messages once it shows the view stopped
+        WebDriverWait(driver, 30).until(
+            lambda d: "stopped" in d.find_element("id", "status").text)
         page = {k: driver.find_element("id", k).text for k in ("status", "stage", "campaign")}
     finally:
         driver.quit()
@@ -87,6 +91,7 @@ def test_page_shows_the_stages_and_the_measured_total(campaign):
     path, result, _, page = campaign
     assert page["stage"] == "done"
     assert page["status"].startswith("campaign complete")
+    assert page["status"].endswith("finished; the live view has stopped")
     n = sum(r.n_points for r in result.runs)
     with store.open(path) as a:
         assert n == sum(r.n_points for r in a.runs)
