@@ -20,6 +20,7 @@ import math
 import sys
 
 from labrig.commands import plain
+from labrig.fit.parameters import term_names
 from labrig.run.protocol import fit_protocols
 
 #: exit status of a fit that failed (bad input exits 2)
@@ -48,23 +49,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="address of a Dask scheduler whose workers evaluate the global stage's "
                         "candidates and multi-start (default: this process)")
     p.add_argument("--contact-margin", type=float, metavar="FRACTION",
-                   help="leave out velocity points whose preload is more than FRACTION below the "
-                        "contact-force amplitude dF (default 0.02: full-contact points only; 1 "
-                        "uses every point, for a motor whose contact loss is smooth, e.g. bench)")
+                   help="also leave out velocity points whose preload is more than FRACTION "
+                        "below the contact-force amplitude dF (default: every point the model "
+                        "computes steadily is used, contact loss included)")
+    p.add_argument("--no-ladder", action="store_true",
+                   help="fit the base model only (k3, foot gain, mu, gamma, eps_c), without "
+                        "the model ladder over the terms a real bench adds")
+    p.add_argument("--terms", metavar="NAME,...",
+                   help="the terms the model ladder may add, comma-separated (default all: "
+                        f"{', '.join(term_names())})")
     p.add_argument("-v", "--verbose", action="store_true", help="log the fit's passes")
     p.set_defaults(func=run_fit)
 
 
 def run_fit(args: argparse.Namespace) -> int:
+    """``labrig fit``; with ``--json`` every exit prints one JSON object on stdout (an error:
+    ``{"error": MESSAGE, "exit_status": 2}``, the message also on stderr as usual)."""
+    try:
+        return _run_fit(args)
+    except Exception as exc:
+        if getattr(args, "json", False):
+            from labrig import errors
+
+            message = errors.describe(exc)
+            print(json.dumps({"error": message or f"unexpected {errors.summary_of(exc)}",
+                              "exit_status": errors.EXIT_ERROR if message else 1}))
+        raise
+
+
+def _run_fit(args: argparse.Namespace) -> int:
     from labrig.fit import FitFailedError, FitOptions, fit_archive
     from labrig.sweep.run import scheduler_client
 
-    options = None
+    changes: dict = {}
     if args.contact_margin is not None:
         if not (math.isfinite(args.contact_margin) and args.contact_margin >= 0):
             raise ValueError(f"--contact-margin = {args.contact_margin!r} is outside the allowed "
                              "range [0, inf)")
-        options = FitOptions(contact_margin=args.contact_margin)
+        changes["contact_margin"] = args.contact_margin
+    if args.no_ladder:
+        changes["ladder"] = False
+    if args.terms is not None:
+        terms = tuple(t.strip() for t in args.terms.split(",") if t.strip())
+        bad = sorted(set(terms) - set(term_names()))
+        if bad or not terms:
+            raise ValueError(f"--terms {args.terms!r}: unknown term(s) {bad}; allowed: "
+                             f"{', '.join(term_names())}")
+        changes["terms"] = terms
+    options = FitOptions(**changes) if changes else None
     # bad input and an unreachable scheduler end the command before the log handler is added
     client = scheduler_client(args.scheduler) if args.scheduler else None
     handler = logging.StreamHandler(sys.stderr)
@@ -78,7 +110,11 @@ def run_fit(args: argparse.Namespace) -> int:
                              write=not args.no_write, name=args.name,
                              allow_poor=args.allow_poor, client=client)
     except FitFailedError as exc:
-        print(exc.result.format_table())
+        if args.json:
+            print(json.dumps({**exc.result.to_dict(), "stored": False,
+                              "exit_status": EXIT_FIT_FAILED}, indent=2, allow_nan=False))
+        else:
+            print(exc.result.format_table())
         print(f"labrig: error: {exc} (not stored; --allow-poor keeps it)", file=sys.stderr)
         return EXIT_FIT_FAILED
     finally:
@@ -87,7 +123,8 @@ def run_fit(args: argparse.Namespace) -> int:
         if client is not None:
             client.close()
     if args.json:
-        print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
+        print(json.dumps({**result.to_dict(), "stored": "fit_name" in result.info,
+                          "exit_status": 0}, indent=2, allow_nan=False))
         return 0
     print(result.format_table())
     info = result.info

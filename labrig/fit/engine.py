@@ -37,16 +37,19 @@ from typing import Any
 import numpy as np
 
 from labrig import __version__
+from labrig.fit.advice import advice, residuals_by_range
 from labrig.fit.data import FitData
 from labrig.fit.model import DERIVED_NAMES, Parametrisation, VelocityGroups, _h1_abs, \
     amplitude_model_m
-from labrig.fit.parameters import PARAMETERS, FitParameter, fit_names, parameter, reported_names
+from labrig.fit.ladder import LadderStep, run_ladder
+from labrig.fit.parameters import PARAMETERS, FitParameter, fit_names, parameter, \
+    reported_names, term_names
 from labrig.fit.passes import run_passes
 from labrig.fit.problem import Problem, amplitude_selection
 from labrig.fit.result import FitResult, ParameterEstimate
 from labrig.fit.search import global_search
 from labrig.fit.statistics import physical_errors, statistics
-from labrig.fit.verdicts import fit_failures, parameter_reasons
+from labrig.fit.verdicts import chi2_low_note, fit_failures, parameter_reasons
 
 __all__ = ["FitOptions", "fit_data", "MODEL_VERSION", "REPORTED_NAMES", "INTEREST_NAMES"]
 
@@ -67,8 +70,9 @@ class FitOptions:
     settling cycles as a multiple of the simulator's estimate (six mover time constants, at
     least 40); ``steps_per_cycle``: requested time steps per cycle (None: the bench file's);
     ``max_passes``: selection updates; ``max_nfev``: model evaluations per pass;
-    ``contact_margin``: velocity points with a preload more than this fraction below the
-    contact-force amplitude are left out; ``max_correlation``: above it a parameter is not
+    ``contact_margin``: None (default) uses every velocity point the model computes steadily
+    (contact loss included); a fraction leaves out points whose preload is more than it below
+    the contact-force amplitude; ``max_correlation``: above it a parameter is not
     identified; ``start``: start values overriding the motor's (names of
     ``parameters``); ``viscous``: ``auto`` (fit eps_c only if the data
     identify it), ``free`` or ``fixed``; ``fixed``: other names held at their start;
@@ -77,14 +81,16 @@ class FitOptions:
     best distinct candidates; ``search_refine_nfev``: their evaluations; ``search_settle_cycles`` / ``search_measure_cycles``: its short
     simulations (cycles); ``search_seed``: the Sobol scrambling seed; ``parameters``: the
     table of fitted parameters (:data:`labrig.fit.parameters.PARAMETERS`; must hold k3, the
-    foot gain, mu, eps_c and gamma, and may add rows)."""
+    foot gain, mu, eps_c and gamma, and may add rows); ``ladder``: run the model ladder over
+    the ``term`` rows (:mod:`labrig.fit.ladder`); ``terms``: the terms it may add (None: every
+    ``term`` row); ``ladder_min_delta_bic``: the BIC decrease a term must bring to be kept."""
 
     measure_cycles: int | None = None
     settle_factor: float = 1.0
     steps_per_cycle: int | None = None
     max_passes: int = 4
     max_nfev: int = 30
-    contact_margin: float = 0.02
+    contact_margin: float | None = None
     max_correlation: float = 0.99
     start: dict | None = None
     viscous: str = "auto"
@@ -97,17 +103,21 @@ class FitOptions:
     search_measure_cycles: int = 20
     search_seed: int = 0
     parameters: tuple[FitParameter, ...] = PARAMETERS
+    ladder: bool = True
+    terms: tuple[str, ...] | None = None
+    ladder_min_delta_bic: float = 2.0
 
     def __post_init__(self) -> None:
         checks = {"settle_factor": (self.settle_factor, 0.1, "[0.1, inf)"),
                   "max_passes": (self.max_passes, 1, "[1, inf)"),
                   "max_nfev": (self.max_nfev, 1, "[1, inf)"),
-                  "contact_margin": (self.contact_margin, 0.0, "[0, inf)"),
                   "search_points": (self.search_points, 1, "[1, inf)"),
                   "search_starts": (self.search_starts, 1, "[1, inf)"),
                   "search_refine_nfev": (self.search_refine_nfev, 1, "[1, inf)"),
                   "search_settle_cycles": (self.search_settle_cycles, 0, "[0, inf)"),
                   "search_measure_cycles": (self.search_measure_cycles, 1, "[1, inf)")}
+        if self.contact_margin is not None:
+            checks["contact_margin"] = (self.contact_margin, 0.0, "[0, inf) or None")
         if self.measure_cycles is not None:
             checks["measure_cycles"] = (self.measure_cycles, 1, "[1, inf) or None")
         for name, (v, lo, rng) in checks.items():
@@ -133,6 +143,14 @@ class FitOptions:
         if bad:
             raise ValueError(f"FitOptions.fixed has unknown name(s) {bad}; allowed: "
                              f"{list(names)}")
+        if self.terms is not None:
+            bad = sorted(set(self.terms) - set(term_names(self.parameters)))
+            if bad:
+                raise ValueError(f"FitOptions.terms has unknown name(s) {bad}; allowed: "
+                                 f"{list(term_names(self.parameters))}")
+        if not (math.isfinite(self.ladder_min_delta_bic) and self.ladder_min_delta_bic >= 0):
+            raise ValueError(f"FitOptions.ladder_min_delta_bic = {self.ladder_min_delta_bic!r} "
+                             "is outside the allowed range [0, inf)")
         bad = sorted(set(self.start or {}) - set(names))
         if bad:
             raise ValueError(f"FitOptions.start has unknown name(s) {bad}; allowed: "
@@ -179,7 +197,8 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     table = opts.parameters
     UNITS = {q.name: q.unit for q in table + tuple(parameter(n) for n in DERIVED_NAMES)}
     i_eps = FIT_NAMES.index("viscous_n_s_per_m")
-    free = np.array([n not in opts.fixed for n in FIT_NAMES])
+    is_term = np.array([q.role == "term" for q in table])
+    free = np.array([n not in opts.fixed for n in FIT_NAMES]) & ~is_term
     if opts.viscous in ("auto", "fixed"):
         free[i_eps] = False
     no_velocity_note = ""
@@ -199,7 +218,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
         u = global_search(par, data, u, free, opts, spc, passes, client=client)
     u, x, problem, amp_reasons, vel_reasons = run_passes(
         par, data, groups, u, free, opts, spc, passes, robust_first=True)
-    st = statistics(par, problem, x, free)
+    st = statistics(par, problem, x, free, considered=~is_term)
     eps_note = ""
     if opts.viscous == "auto":
         v = st["cov_all"][i_eps, i_eps]
@@ -209,13 +228,19 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             free[i_eps] = True
             u, x, problem, amp_reasons, vel_reasons = run_passes(
                 par, data, groups, u, free, opts, spc, passes, robust_first=False)
-            st = statistics(par, problem, x, free)
+            st = statistics(par, problem, x, free, considered=~is_term)
         else:
             eps_note = (f"eps_c held at the motor's {eps0:.3g} N s/m: free, its 1-sigma "
                         f"uncertainty would be {s_eps:.3g} N s/m (linearised at the optimum); "
                         "the other errors are conditional on it ('std_error_all_free': with "
                         "eps_c free)")
             log.info(eps_note)
+    ladder: list[LadderStep] = []
+    if opts.ladder and len(vt) and is_term.any():
+        u, free, (x, problem, amp_reasons, vel_reasons), ladder = run_ladder(
+            par, data, groups, u, free, opts, spc, passes, (x, problem, amp_reasons, vel_reasons))
+        if any(s.kept for s in ladder[1:]):
+            st = statistics(par, problem, x, free, considered=~is_term | free)
     names = list(reported_names(table))
     sig_c, corr_c, covp_c = physical_errors(par, u, st["cov_cond"], names)
     sig_a, corr_a, _ = physical_errors(par, u, st["cov_all"], names)
@@ -243,31 +268,51 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
         if name in DERIVED_NAMES and any(not params[n].identified
                                          for n in ("k3_n_per_m", "foot_gain_m_per_v")):
             reasons.append("derived from k3 and the foot gain, not both identified")
-        if held:
+        role = parameter(name, table).role
+        if held and role == "term":
+            step = next((q for q in ladder if q.term == name), None)
+            reasons = [f"not in the model: held at the motor's value {value:.4g} {UNITS[name]}"
+                       + (f" ({step.note or 'the ladder did not keep it'})" if step else
+                          " (model ladder off)")]
+        elif held:
             reasons.append(f"held at the motor's value {value:.4g} {UNITS[name]} while the "
                            "others were fitted")
         ok = not reasons
         verdict = "identified" if ok else "not identified: " + "; ".join(reasons)
-        role = parameter(name, table).role
         params[name] = ParameterEstimate(
             name=name, unit=UNITS[name], value=float(value), std_error=s,
             std_error_all_free=float(sig_a[i]),
             role="held" if held else ("derived" if role == "derived" else "fitted"),
             interest=role == "interest", identified=ok, verdict=verdict,
             truth=truth.get(name))
-        if not ok:
+        if not ok and not (held and role == "term"):
             msg = f"{name} = {value:.4g} ± {s:.3g} {UNITS[name]} is {verdict}"
             warnings.append(msg)
             log.warning(msg)
+    params = {n: params[n] for n in names}
+    fitted_names = [n for n in free_names if n in params]
+    if fitted_names and not any(params[n].identified for n in fitted_names):
+        failures.append("no fitted parameter is identified: the data do not constrain the "
+                        "model")
+        warnings.insert(0, f"fit failed: {failures[-1]}")
+    low = chi2_low_note(st["chi2"], st["dof"])
+    if low:
+        warnings.append(low)
+        log.warning(low)
     for f in failures:
         log.warning("fit failed: %s", f)
-    params = {n: params[n] for n in names}
     residuals = _residual_table(data, problem, x, amp_reasons, vel_reasons)
+    misfit = (residuals_by_range(residuals, st["chi2"])
+              if any("far above 1" in f for f in failures) else [])
+    hints = advice(par, u, data, free_names, {n: params[n].identified for n in params},
+                   bool(failures), misfit, ladder)
     i_k3, i_gf = names.index("k3_n_per_m"), names.index("force_gain_n_per_v")
     info = {"passes": passes, "n_model_evaluations": sum(q.get("nfev", 0) for q in passes),
             "simulator_runs": groups.calls, "simulated_trajectories": groups.trajectories,
             "free": free_names, "held": [n for n in FIT_NAMES if n not in free_names],
-            "viscous_note": eps_note, "p_value": st["p_value"], "chi2_parts": st["parts"],
+            "viscous_note": eps_note, "advice": hints, "residuals_by_range": misfit,
+            "ladder": [q.to_dict() for q in ladder],
+            "terms_kept": [q.term for q in ladder[1:] if q.kept], "p_value": st["p_value"], "chi2_parts": st["parts"],
             "reference_frequency_hz": reference_hz, "start": dict(par.start),
             "settle_cycles": list(problem.settings.settle_cycles),
             "measure_cycles": (problem.settings.measure_cycles
@@ -347,7 +392,8 @@ def _residual_table(data: FitData, problem: Problem, x, amp_reasons: dict, vel_r
                 s = float(math.sqrt(problem.v_sigma[q] ** 2 + (dvdf[q] * problem.f_sigma[q]) ** 2
                                     + (dvdl[q] * problem.l_sigma[q]) ** 2))
                 extra = {"dv_dpreload_m_s_per_n": float(dvdf[q]),
-                         "dv_dload_m_s_per_n": float(dvdl[q])}
+                         "dv_dload_m_s_per_n": float(dvdl[q]),
+                         "model_unsteadiness_m_s": float(problem.model_sigma[q])}
             out[row["run"]].append({
                 "kind": "velocity", "protocol": row["protocol"], "point": int(row["point"]),
                 "preload_n": float(row["preload_n"]), "load_n": float(row["load_n"]),

@@ -132,8 +132,10 @@ class Parametrisation:
         v = self.values(u)
         changes = {q.motor_field: v[q.name] for q in self.table + DERIVED
                    if q.motor_field and q.name in v}
-        if "viscous_n_s_per_m" in changes:
-            changes["viscous_n_s_per_m"] = max(0.0, changes["viscous_n_s_per_m"])
+        for q in self.table:  # a difference step may cross a linear row's bound (e.g. 0)
+            if q.transform == "linear" and q.motor_field in changes:
+                lo, hi = q.physical_bounds(self.start[q.name])
+                changes[q.motor_field] = min(hi, max(lo, changes[q.motor_field]))
         return self.base.replace(**changes)
 
     def physical_jacobian(self, u, names: tuple[str, ...]) -> np.ndarray:
@@ -178,11 +180,26 @@ def amplitude_model_m(p: MotorParams, amplitude: pd.DataFrame) -> np.ndarray:
     with contact damping: the full-contact linear response)."""
     if len(amplitude) == 0:
         return np.zeros(0)
+    if p.preload_dependent:  # k3 at each point's preload (MotorParams.at_preload)
+        return _by_preload(p, amplitude, amplitude_model_m)
     f = amplitude["frequency_hz"].to_numpy(float)
     if p.tilt_rad:  # the tilt's share of the foot motion (longitudinal.tilt_response)
         return np.array([longitudinal.foot_response(p, drive_for(a, b, 0.0, 1))[0]
                          for a, b in zip(f, amplitude["vpp_v"].to_numpy(float))])
     return _force_amplitude_n(p, amplitude["vpp_v"].to_numpy(float)) * _h1_abs(p, f)
+
+
+def _by_preload(p: MotorParams, table: pd.DataFrame, model) -> np.ndarray:
+    """``model(p resolved at each row's preload, rows)`` over ``table`` (rows without a
+    preload: at the motor's reference preload ``contact_reference_preload_n``)."""
+    pre = (table["preload_n"].to_numpy(float) if "preload_n" in table.columns
+           else np.full(len(table), np.nan))
+    pre = np.where(np.isfinite(pre), pre, p.contact_reference_preload_n)
+    out = np.empty(len(table))
+    for f0 in np.unique(pre):
+        rows = np.flatnonzero(pre == f0)
+        out[rows] = model(p.at_preload(float(f0)), table.iloc[rows])
+    return out
 
 
 def contact_force_amplitude_n(p: MotorParams, frequency_hz, vpp_v) -> np.ndarray:
@@ -295,8 +312,12 @@ class VelocityGroups:
         t = self.table
         if len(t) == 0:
             return np.zeros(0)
-        df = contact_force_amplitude_n(p, t["frequency_hz"].to_numpy(float),
-                                       t["vpp_v"].to_numpy(float))
+        if p.preload_dependent:
+            df = _by_preload(p, t, lambda q, rows: contact_force_amplitude_n(
+                q, rows["frequency_hz"].to_numpy(float), rows["vpp_v"].to_numpy(float)))
+        else:
+            df = contact_force_amplitude_n(p, t["frequency_hz"].to_numpy(float),
+                                           t["vpp_v"].to_numpy(float))
         return self.preload_n / df
 
     def settle_cycles(self, p: MotorParams, factor: float = 1.0, floor: int = 40,
@@ -364,6 +385,37 @@ class VelocityGroups:
                 outs[k][a] = v[k0:k0 + a.size]
                 k0 += a.size
         return outs
+
+    def unsteady(self, p: MotorParams, settings: SimSettings, rows=None) -> np.ndarray:
+        """``|v_first - v_second|`` (m/s) per row (NaN outside ``rows``): the mean velocities of
+        the two halves of each point's model window (the window of :meth:`velocities`, same
+        settling), a measure of how far the trajectory is from steady."""
+        n = len(self.table)
+        out = np.full(n, np.nan)
+        for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
+            idx = idx_g if rows is None else idx_g[np.isin(idx_g, rows)]
+            if idx.size == 0:
+                continue
+            window = settings.measure_cycles or self.windows[g]
+            half = max(1, window // 2)
+            pre = np.maximum(self.preload_n[idx], 0.0)
+            lo = self.load_n[idx]
+            motors = [p] * idx.size
+            period = 1.0 / drive.frequency_hz
+            kw = dict(preload_n=pre, load_n=lo, steps_per_cycle=settings.steps_per_cycle)
+            state = simulate.initial_state_many(motors, drive, pre, lo,
+                                                mover_velocity_m_s=self.start_m_s[idx])
+            if settings.settle_cycles[g]:
+                state, _ = simulate.advance_many(motors, drive, state,
+                                                 settings.settle_cycles[g] * period, **kw)
+            xs = [state.mover_x_m.copy()]
+            for _ in range(2):
+                state, _ = simulate.advance_many(motors, drive, state, half * period, **kw)
+                xs.append(state.mover_x_m.copy())
+            self.calls += 1
+            self.trajectories += int(idx.size)
+            out[idx] = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (half * period)
+        return out
 
     def steady_states(self, p: MotorParams, settings: SimSettings):
         """``(mean_velocity_m_s, contact_fraction, spread_m_s)`` over the table from

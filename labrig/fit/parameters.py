@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["FitParameter", "PARAMETERS", "DERIVED", "fit_names", "reported_names",
+__all__ = ["FitParameter", "PARAMETERS", "DERIVED", "fit_names", "term_names", "reported_names",
            "parameter", "motor_fields"]
 
 
@@ -25,13 +25,17 @@ class FitParameter:
 
     ``name``: key in results (a :class:`~labrig.physics.params.MotorParams` field unless
     ``motor_field`` is None); ``unit``: SI unit; ``transform``: ``log`` or ``linear``
-    coordinate; ``bounds``: physical range the value may take; ``bounds_relative``: the bounds
+    coordinate; ``bounds``: physical range the value may take (``term`` rows: the tolerance a
+    real bench can have, ``docs/physics.md``, terms a real bench adds); ``bounds_relative``: the bounds
     are factors on the nominal value (``(0.1, 10)``: a decade either side) rather than absolute;
-    ``role``: ``interest`` or ``nuisance`` (``derived`` in :data:`DERIVED`); ``scale``: typical
+    ``role``: ``interest`` or ``nuisance`` (fitted in every model), ``term`` (a term a real
+    bench adds: held at the nominal motor's value in the base model and freed by one step of
+    the model ladder, :mod:`labrig.fit.ladder`, kept only when the data demand it), or
+    ``derived`` (in :data:`DERIVED`); ``scale``: typical
     step of the coordinate (log: fraction; linear: in the unit), which is also the optimiser's
     ``x_scale``; ``fd_step``: forward-difference step of the coordinate; ``max_rel_error``:
     identified only while ``sigma <= max_rel_error |value|`` (and no ``|correlation| > 0.99``);
-    ``search``: searched by the global stage; ``motor_field``: the motor field the value sets
+    ``search``: searched by the global stage (``term`` rows never are); ``motor_field``: the motor field the value sets
     (None: mapped by :class:`~labrig.fit.model.Parametrisation`, e.g. the foot gain);
     ``doc``: one line with the paper equation."""
 
@@ -52,9 +56,9 @@ class FitParameter:
         if self.transform not in ("log", "linear"):
             raise ValueError(f"FitParameter {self.name}: transform {self.transform!r} is not "
                              "'log' or 'linear'")
-        if self.role not in ("interest", "nuisance", "derived"):
+        if self.role not in ("interest", "nuisance", "derived", "term"):
             raise ValueError(f"FitParameter {self.name}: role {self.role!r} is not 'interest', "
-                             "'nuisance' or 'derived'")
+                             "'nuisance', 'derived' or 'term'")
         lo, hi = self.bounds
         if not lo < hi or (self.transform == "log" and lo <= 0):
             raise ValueError(f"FitParameter {self.name}: bounds {self.bounds} must be lo < hi "
@@ -106,6 +110,29 @@ PARAMETERS: tuple[FitParameter, ...] = (
     FitParameter("gamma", "1", "log", (0.1, 10.0), "nuisance", 0.1, 0.01, max_rel_error=0.05,
                  bounds_relative=True, motor_field="gamma",
                  doc="lateral flexure factor: x_P = sqrt(2) gamma d V (Eq. 1)"),
+    # terms a real bench adds (docs/physics.md, terms a real bench adds): held at the nominal
+    # motor's value in the base model, each freed by one ladder step (labrig.fit.ladder)
+    FitParameter("rail_friction_n", "N", "linear", (0.0, 1.0), "term", 0.05, 0.2,
+                 max_rel_error=0.25, search=False, motor_field="rail_friction_n",
+                 doc="constant rail friction F_r0 of the mover's guide (seals, grease)"),
+    FitParameter("rail_friction_per_preload", "1", "linear", (0.0, 0.2), "term", 0.005, 0.2,
+                 max_rel_error=0.25, search=False, motor_field="rail_friction_per_preload",
+                 doc="rail friction per newton of preload mu_r of a preloaded guide, "
+                     "F_r = F_r0 + mu_r F0"),
+    FitParameter("contact_stiffness_exponent", "1", "linear", (0.0, 0.5), "term", 0.05, 0.2,
+                 max_rel_error=0.25, search=False, motor_field="contact_stiffness_exponent",
+                 doc="preload exponent n of the contact stiffness, k3(F0) = k3 (F0/F_ref)^n "
+                     "(Hertz: 1/3)"),
+    FitParameter("tangential_stiffness_n_per_m", "N/m", "log", (0.1, 10.0), "term", 0.1, 0.02,
+                 max_rel_error=0.25, bounds_relative=True, search=False,
+                 motor_field="tangential_stiffness_n_per_m",
+                 doc="tangential contact stiffness k_x (elastic stick, Mindlin)"),
+    FitParameter("stack_mismatch", "1", "linear", (-0.2, 0.2), "term", 0.02, 0.25,
+                 max_rel_error=0.25, search=False, motor_field="stack_mismatch",
+                 doc="relative gain difference e of the two stacks, d (1 +- e) (assembly error)"),
+    FitParameter("tilt_rad", "rad", "linear", (-0.03, 0.03), "term", 0.002, 0.25,
+                 max_rel_error=0.25, search=False, motor_field="tilt_rad",
+                 doc="tilt of the stator axis against the mover's normal (assembly error)"),
 )
 
 #: derived parameters (reported, not fitted): g_F = foot_gain / |H1(f_ref; k3)|
@@ -117,16 +144,22 @@ DERIVED: tuple[FitParameter, ...] = (
 )
 
 
+def term_names(table: tuple[FitParameter, ...] = PARAMETERS) -> tuple[str, ...]:
+    """Names of the ``term`` rows (the model ladder's steps), in order."""
+    return tuple(p.name for p in table if p.role == "term")
+
+
 def fit_names(table: tuple[FitParameter, ...] = PARAMETERS) -> tuple[str, ...]:
     """Names of the fitted coordinates, in order."""
     return tuple(p.name for p in table)
 
 
 def reported_names(table: tuple[FitParameter, ...] = PARAMETERS) -> tuple[str, ...]:
-    """Report rows: interest parameters, derived, then nuisances."""
+    """Report rows: interest parameters, derived, nuisances, then terms."""
     interest = [p.name for p in table if p.role == "interest"]
     return tuple(interest + [p.name for p in DERIVED]
-                 + [p.name for p in table if p.role == "nuisance"])
+                 + [p.name for p in table if p.role == "nuisance"]
+                 + [p.name for p in table if p.role == "term"])
 
 
 def parameter(name: str, table: tuple[FitParameter, ...] = PARAMETERS) -> FitParameter:

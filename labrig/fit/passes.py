@@ -43,7 +43,10 @@ def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
         if amp_rows.size + used.size == 0:
             raise ValueError("no data point is usable: every amplitude and velocity point is "
                              "in the separated-contact regime at the current estimate")
-        problem = Problem(par, data, groups, amp_rows, used, u, idx, settings)
+        # the model's unsteadiness at the pass's start: an error of the model, not a reason
+        # to leave a point out (labrig.fit.problem.velocity_selection)
+        model_sigma = groups.unsteady(p, settings, used) if used.size else None
+        problem = Problem(par, data, groups, amp_rows, used, u, idx, settings, model_sigma)
         selection = (tuple(amp_rows), tuple(used))
         if converged and seen and selection == seen[-1] and not robust:
             return u, problem.x0, problem, amp_reasons, vel_reasons

@@ -23,8 +23,8 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from labrig.fit.data import FitData
-from labrig.fit.model import (Parametrisation, SimSettings, VelocityGroups, amplitude_model_m,
-                              contact_force_amplitude_n)
+from labrig.fit.model import (Parametrisation, SimSettings, VelocityGroups, _by_preload,
+                              amplitude_model_m, contact_force_amplitude_n)
 from labrig.physics.params import MotorParams
 
 __all__ = ["Problem", "amplitude_selection", "velocity_selection"]
@@ -38,8 +38,8 @@ def amplitude_selection(p: MotorParams, data: FitData) -> tuple[np.ndarray, dict
     t = data.amplitude
     if len(t) == 0:
         return np.zeros(0, dtype=int), {}
-    df = contact_force_amplitude_n(p, t["frequency_hz"].to_numpy(float),
-                                   t["vpp_v"].to_numpy(float))
+    df = _by_preload(p, t, lambda q, rows: contact_force_amplitude_n(
+        q, rows["frequency_hz"].to_numpy(float), rows["vpp_v"].to_numpy(float)))
     pre = t["preload_n"].to_numpy(float)
     bad = np.isfinite(pre) & (df >= pre)
     reasons = {int(i): f"contact opens: model contact-force amplitude {df[i]:.3g} N >= preload "
@@ -48,19 +48,26 @@ def amplitude_selection(p: MotorParams, data: FitData) -> tuple[np.ndarray, dict
 
 
 def velocity_selection(p: MotorParams, data: FitData, groups: VelocityGroups,
-                       contact_margin: float) -> tuple[np.ndarray, dict[int, str]]:
-    """Velocity rows in the model's domain at ``p``: preload (reading) at most
-    ``contact_margin`` below the contact-force amplitude ``dF = k3 |Y1|``. Returns (rows,
-    reasons for the rest)."""
+                       contact_margin: float | None) -> tuple[np.ndarray, dict[int, str]]:
+    """Velocity rows the fit uses at ``p``: every row (contact loss included: the model
+    computes it), except, only when ``contact_margin`` is given (``--contact-margin``), rows
+    whose preload is more than that fraction below the contact-force amplitude ``dF = k3
+    |Y1|``. Returns (rows, reasons for the rest). A row whose model trajectory is not steady
+    stays in, with the model's own unsteadiness as an error (:class:`Problem`'s
+    ``model_sigma``), so that no candidate can improve its chi-squared by leaving out the
+    points it misses."""
     n = len(data.velocity)
     if n == 0:
         return np.zeros(0, dtype=int), {}
-    ratio = groups.contact_ratio(p)
-    pre = groups.preload_n
-    reasons = {int(i): (f"separated contact: preload {pre[i]:.3g} N is "
-                        f"{100 * (1 - ratio[i]):.1f} % below the model's contact-force amplitude "
-                        f"{pre[i] / ratio[i]:.3g} N (hammering regime, notes section 6)")
-               for i in np.flatnonzero(ratio < 1.0 - contact_margin)}
+    reasons: dict[int, str] = {}
+    if contact_margin is not None:
+        ratio = groups.contact_ratio(p)
+        pre = groups.preload_n
+        reasons.update({int(i): (f"separated contact: preload {pre[i]:.3g} N is "
+                                 f"{100 * (1 - ratio[i]):.1f} % below the model's contact-force "
+                                 f"amplitude {pre[i] / ratio[i]:.3g} N (left out by "
+                                 "--contact-margin)")
+                        for i in np.flatnonzero(ratio < 1.0 - contact_margin)})
     return np.array([i for i in range(n) if i not in reasons], dtype=int), reasons
 
 
@@ -71,7 +78,7 @@ class Problem:
 
     def __init__(self, par: Parametrisation, data: FitData, groups: VelocityGroups,
                  amp_rows: np.ndarray, used: np.ndarray, u_base: np.ndarray, idx: np.ndarray,
-                 settings: SimSettings):
+                 settings: SimSettings, model_sigma: np.ndarray | None = None):
         self.par, self.data, self.groups, self.settings = par, data, groups, settings
         self.u_base, self.idx = np.asarray(u_base, float).copy(), np.asarray(idx, int)
         self.amp = data.amplitude.iloc[amp_rows]
@@ -80,7 +87,11 @@ class Problem:
         vt = data.velocity
         self.used = np.asarray(used, int)
         self.v_data = vt["velocity_m_s"].to_numpy(float)[self.used]
-        self.v_sigma = vt["sigma_m_s"].to_numpy(float)[self.used]
+        self.data_sigma = vt["sigma_m_s"].to_numpy(float)[self.used]
+        #: the model's own unsteadiness (m/s) per used row, in quadrature with the data's
+        self.model_sigma = (np.zeros(self.used.size) if model_sigma is None
+                            else np.nan_to_num(np.asarray(model_sigma, float)[self.used]))
+        self.v_sigma = np.sqrt(self.data_sigma ** 2 + self.model_sigma ** 2)
         self.pre = groups.preload_n[self.used].copy()
         self.load = groups.load_n[self.used].copy()
         self.f_sigma = vt["sigma_preload_n"].to_numpy(float)[self.used]
@@ -175,8 +186,8 @@ class Problem:
             return np.zeros(0, dtype=int)
         u = self.split(x)
         vt = self.data.velocity.iloc[self.used]
-        df = contact_force_amplitude_n(self.par.motor(u), vt["frequency_hz"].to_numpy(float),
-                                       vt["vpp_v"].to_numpy(float))
+        df = _by_preload(self.par.motor(u), vt, lambda q, rows: contact_force_amplitude_n(
+            q, rows["frequency_hz"].to_numpy(float), rows["vpp_v"].to_numpy(float)))
         return np.flatnonzero(np.abs(self.pre - df) < band_sigma * self.f_sigma)
 
     def jacobian(self, x, phys=None, central: bool = False) -> np.ndarray:

@@ -171,20 +171,65 @@ class FitResult:
         d["residuals"] = {run: rows for run, rows in d["residuals"].items()}
         return d, {k: v for k, v in attrs.items() if k in arrays}
 
+    def format_ladder(self) -> list[str]:
+        """Lines of the model ladder (:mod:`labrig.fit.ladder`): chi2, points, free
+        parameters, BIC and its change per step, and which terms were kept."""
+        steps = self.info.get("ladder") or []
+        if not steps:
+            return []
+
+        def num(v: Any, fmt: str) -> str:
+            return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) \
+                else format(v, fmt)
+        out = ["model ladder (BIC = chi2 + k ln n; a term is kept when it lowers BIC by "
+               ">= 2):",
+               f"  {'step':<28} {'chi2':>10} {'n':>4} {'k':>3} {'BIC':>10} {'dBIC':>9} "
+               f"{'screen':>9}  verdict"]
+        for q in steps:
+            verdict = "base model" if q["term"] == "base" else ("kept" if q["kept"]
+                                                                else "not kept")
+            note = f" ({q['note']})" if q.get("note") else ""
+            out.append(f"  {q['term']:<28} {num(q['chi2'], '10.2f'):>10} {q['n_data']:>4} "
+                       f"{q['n_free']:>3} {num(q['bic'], '10.2f'):>10} "
+                       f"{num(q['delta_bic'], '+9.2f'):>9} "
+                       f"{num(q['predicted_delta_chi2'], '9.3g'):>9}  {verdict}{note}")
+        kept = self.info.get("terms_kept") or []
+        out.append(f"  terms kept: {', '.join(kept) if kept else 'none'}")
+        return out
+
+    def format_misfit(self) -> list[str]:
+        """Lines of the residuals by run and preload (or load) range, when the fit misses
+        (``info["residuals_by_range"]``)."""
+        rows = self.info.get("residuals_by_range") or []
+        if not rows:
+            return []
+        out = ["where the model misses (velocity residuals by range; mean of (data - model) "
+               "/ sigma, chi2 share):"]
+        for r in rows:
+            out.append(f"  {r['run']} {r['protocol']:<12} {r['variable']} {r['range']:<14} "
+                       f"{r['n']:>3} points  mean {r['mean_normalized']:+8.2f}  chi2 "
+                       f"{r['chi2']:10.1f} ({100 * r['chi2_share']:.0f} %)")
+        return out
+
     def format_table(self) -> str:
         """A text table: value +- sigma, sigma with every fit parameter free, unit, verdict and
         (simulation) truth and deviation."""
         has_truth = any(self.parameters[n].truth is not None for n in self.names)
-        head = (f"{'parameter':<20} {'value':>12} {'± sigma':>10} {'σ all free':>10} "
+        out_of_model = [n for n in self.names if self.parameters[n].role == "held"
+                        and self.parameters[n].verdict.startswith("not identified: not in the "
+                                                                   "model")]
+        head = (f"{'parameter':<26} {'value':>12} {'± sigma':>10} {'σ all free':>10} "
                 f"{'unit':<6} {'verdict':<14}")
         if has_truth:
             head += f" {'truth':>11} {'dev/σ':>7} {'dev %':>8}"
         lines = [head, "-" * len(head)]
         for n in self.names:
+            if n in out_of_model:
+                continue
             p = self.parameters[n]
             tag = {"fitted": "", "derived": " (derived)", "held": " (held)"}.get(p.role, "")
             verdict = "identified" if p.identified else "NOT identified"
-            line = (f"{n:<20} {p.value:>12.5g} {p.std_error:>10.3g} "
+            line = (f"{n:<26} {p.value:>12.5g} {p.std_error:>10.3g} "
                     f"{p.std_error_all_free:>10.3g} {p.unit:<6} {verdict:<14}")
             if has_truth:
                 t = "" if p.truth is None else f"{p.truth:.5g}"
@@ -193,6 +238,10 @@ class FitResult:
                 line += (f" {t:>11} {'' if ds is None else f'{ds:+.2f}':>7}"
                          f" {'' if dp is None else f'{dp:+.2f}':>8}")
             lines.append(line + tag)
+        if out_of_model:
+            lines.append("not in the model (held at the motor's values): "
+                         + ", ".join(f"{n} = {self.parameters[n].value:.4g} "
+                                     f"{self.parameters[n].unit}" for n in out_of_model))
         lines.append("")
         lines.append(f"chi2 = {self.chi2:.2f} for {self.dof} degrees of freedom "
                      f"({self.n_data} points, {self.n_free} free parameters): reduced chi2 = "
@@ -214,6 +263,10 @@ class FitResult:
             lines.append("correlations |r| >= 0.5 (held parameters excluded): " + ", ".join(strong))
         lines.append(f"runs: {', '.join(self.runs_used)}; motor: {self.motor_source}; "
                      f"model: {self.model_version}")
+        lines += self.format_ladder()
+        lines += self.format_misfit()
+        for a in self.info.get("advice", []):
+            lines.append(f"advice: {a}")
         for w in self.warnings:
             lines.append(f"warning: {w}")
         return "\n".join(lines)

@@ -272,7 +272,7 @@ def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], d
 
 
 def _usable_first(par: Parametrisation, data: FitData, us: list[np.ndarray], costs: np.ndarray,
-                  n_dims: int, contact_margin: float) -> np.ndarray:
+                  n_dims: int, contact_margin: float | None) -> np.ndarray:
     """``costs`` with ``USABLE_PENALTY`` added where the local fit could not start: more than
     ``MAX_LEFT_OUT_FRACTION`` of the points outside the model's domain (contact loss, which the
     scan simulates but the local fit leaves out), or no more velocity points in it than the
@@ -313,7 +313,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             cands.append(u)
     costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds)
     n_eval = len(cands)
-    costs = _usable_first(par, data, profiled, costs, dims.size, float(opts.contact_margin))
+    costs = _usable_first(par, data, profiled, costs, dims.size, opts.contact_margin)
     # multi-start: short local fits from the best distinct candidates
     order = np.argsort(costs)
     starts: list[np.ndarray] = []
@@ -325,7 +325,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             starts.append(profiled[k])
     ends = _refine_all(par, data, starts, dims, opts, spc, client)
     c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds)
-    c2 = _usable_first(par, data, p2, c2, dims.size, float(opts.contact_margin))
+    c2 = _usable_first(par, data, p2, c2, dims.size, opts.contact_margin)
     costs = np.concatenate([costs, c2])
     profiled += p2
     k = int(np.argmin(costs))

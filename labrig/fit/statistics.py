@@ -44,11 +44,16 @@ def covariance(jac: np.ndarray, n_par: int) -> np.ndarray:
 
 
 def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
-               band_sigma: float = 3.0) -> dict[str, Any]:
+               band_sigma: float = 3.0, considered: np.ndarray | None = None) -> dict[str, Any]:
     """chi2, dof, p-value and the covariances of the coordinates: ``cov_cond`` with only
-    ``free`` fitted, ``cov_all`` with every coordinate free (scaled by chi2/dof when > 1)."""
+    ``free`` fitted, ``cov_all`` with every ``considered`` coordinate free (default all; the
+    model ladder's terms not kept are not; scaled by chi2/dof when > 1). Coordinates outside
+    ``considered`` get infinite variance in ``cov_all``."""
     r = problem.residual(x)
-    jac = problem.jacobian(x, phys=np.arange(par.n), central=True)
+    considered = np.ones(par.n, bool) if considered is None else np.asarray(considered, bool)
+    cons = np.flatnonzero(considered | free)
+    jac = np.zeros((r.size, par.n))
+    jac[:, cons] = problem.jacobian(x, phys=cons, central=True)
     n_data = int(r.size)
     n_free = int(free.sum())
     dof = n_data - n_free
@@ -58,7 +63,9 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     keep = np.ones(r.size, bool)
     keep[problem.n_amp + problem.near_boundary(x, band_sigma)] = False
     jk = jac[keep]
-    cov_all = covariance(jk, par.n)
+    cov_all = np.full((par.n, par.n), np.nan)
+    np.fill_diagonal(cov_all, np.inf)
+    cov_all[np.ix_(cons, cons)] = covariance(jk[:, cons], cons.size)
     cols = np.flatnonzero(free)
     cov_cond = np.zeros((par.n, par.n))
     cov_cond[np.ix_(cols, cols)] = covariance(jk[:, cols], cols.size)

@@ -5,8 +5,10 @@ times its value (:data:`labrig.fit.parameters.PARAMETERS`: 5 % for k3, mu, gamma
 so an identified value is within 10 % at 2 sigma; 100 % for eps_c), when ``|correlation| >
 max_correlation`` with another fitted parameter, or when the data hold no information on it
 (singular direction). A fit *fails* (:func:`fit_failures`) with no degrees of freedom, with
-most points left out, or with a chi-squared the noise does not explain (two-sided p-value
-below ``POOR_FIT_P``: reduced chi-squared far from 1 for its degrees of freedom).
+most points left out, with a chi-squared the noise does not explain (two-sided p-value
+below ``POOR_FIT_P``: reduced chi-squared far above 1 for its degrees of freedom), or when no
+fitted parameter is identified; a reduced chi-squared far *below* 1 is a warning
+(:func:`chi2_low_note`: the stated errors are too large), not a failure.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from scipy.stats import chi2 as chi2_dist
 
 from labrig.fit.parameters import FitParameter
 
-__all__ = ["parameter_reasons", "fit_failures", "POOR_FIT_P", "MAX_LEFT_OUT_FRACTION"]
+__all__ = ["parameter_reasons", "fit_failures", "chi2_low_note", "POOR_FIT_P",
+           "MAX_LEFT_OUT_FRACTION"]
 
 #: two-sided p-value of chi-squared below which the fit fails
 POOR_FIT_P = 1e-3
@@ -45,6 +48,20 @@ def parameter_reasons(q: FitParameter, value: float, sigma: float, corr_row: np.
     return reasons
 
 
+def chi2_low_note(chi2: float, dof: int) -> str:
+    """A warning (not a failure) when chi-squared is far *below* its degrees of freedom
+    (two-sided p below ``POOR_FIT_P``): the stated errors are larger than the scatter, so the
+    uncertainties are too large (conservative); empty otherwise."""
+    if dof <= 0 or not math.isfinite(chi2):
+        return ""
+    p_lo = float(chi2_dist.cdf(chi2, dof))
+    if p_lo >= POOR_FIT_P / 2:
+        return ""
+    return (f"reduced chi2 = {chi2 / dof:.3g} for {dof} degrees of freedom is far below 1 "
+            f"(two-sided p = {2 * p_lo:.2g}): the stated measurement errors are larger than "
+            "the scatter about the model, so the uncertainties are overstated (conservative)")
+
+
 def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
                  n_left_out: int, n_contact_loss: int = 0) -> list[str]:
     """Reasons the fit failed (empty: it did not). ``n_contact_loss``: velocity points left out
@@ -56,10 +73,9 @@ def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
     else:
         p_hi = float(chi2_dist.sf(chi2, dof))
         p_lo = float(chi2_dist.cdf(chi2, dof))
-        if min(p_hi, p_lo) < POOR_FIT_P / 2:
-            side = "above" if p_hi < p_lo else "below"
+        if p_hi < POOR_FIT_P / 2:
             out.append(f"reduced chi2 = {chi2 / dof:.3g} for {dof} degrees of freedom is far "
-                       f"{side} 1 (two-sided p = {2 * min(p_hi, p_lo):.2g} < {POOR_FIT_P:g}): "
+                       f"above 1 (two-sided p = {2 * p_hi:.2g} < {POOR_FIT_P:g}): "
                        "the model does not describe the data within their errors")
     if n_points and n_left_out > MAX_LEFT_OUT_FRACTION * n_points:
         hint = (f"; {n_contact_loss} velocity points are in contact loss (labrig fit "

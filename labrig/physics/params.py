@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 INF = math.inf
+#: smallest preload (N) :meth:`MotorParams.at_preload` evaluates the Hertzian stiffness at
+PRELOAD_FLOOR_N = 0.01
 
 
 def _p(default: float, unit: str, lo: float, hi: float, doc: str, *, lo_open: bool = False,
@@ -70,7 +72,22 @@ class MotorParams:
                          "the normal penetration is y1 + sin(tilt) x_tip")
     # --- mover (notes section 5) ---
     mover_mass_kg: float = _p(0.5, "kg", 0, INF, "moving mass of the mover", lo_open=True)
-    rail_friction_n: float = _p(0.0, "N", 0, INF, "Coulomb rail friction on the mover")
+    rail_friction_n: float = _p(0.0, "N", 0, INF, "Coulomb rail friction on the mover "
+                                "(constant part F_r0: seals, grease)")
+    rail_friction_per_preload: float = _p(0.0, "1", 0, 0.5,
+                                          "rail friction per newton of preload, mu_r (a "
+                                          "preloaded guide: F_r = F_r0 + mu_r F0; "
+                                          "docs/physics.md, terms a real bench adds)")
+    # --- preload dependence of the contact (docs/physics.md, terms a real bench adds) ---
+    contact_stiffness_exponent: float = _p(0.0, "1", 0, 1,
+                                           "exponent n of the contact stiffnesses' preload "
+                                           "dependence, k3(F0) = k3 (F0 / F_ref)^n and k_x "
+                                           "likewise (0: linear contact; 1/3: Hertz-Mindlin "
+                                           "sphere on a flat)")
+    contact_reference_preload_n: float = _p(4.0, "N", 0, INF,
+                                            "preload F_ref at which k3 is the contact "
+                                            "stiffness (used when the exponent is not 0)",
+                                            lo_open=True)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -78,6 +95,29 @@ class MotorParams:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f"MotorParams.{f.name} must be a number, got {value!r}")
             check_range(f"MotorParams.{f.name}", float(value), f.metadata)
+
+    @property
+    def preload_dependent(self) -> bool:
+        """Whether k3 or the rail friction depend on the preload (:meth:`at_preload`)."""
+        return bool(self.contact_stiffness_exponent or self.rail_friction_per_preload)
+
+    def at_preload(self, preload_n: float) -> MotorParams:
+        """The motor at the preload ``preload_n`` (N) with its preload-dependent terms
+        resolved: ``k3 (F0 / F_ref)^n`` and ``k_x (F0 / F_ref)^n`` (the normal and tangential
+        tangent stiffnesses of a Hertz-Mindlin contact at its mean force, both proportional to
+        the contact radius, ``a ~ F0^(1/3)`` for a sphere; F0 floored at ``PRELOAD_FLOOR_N``)
+        and rail friction ``F_r0 + mu_r F0``; ``self`` when it has none."""
+        if not self.preload_dependent:
+            return self
+        f0 = max(float(preload_n), PRELOAD_FLOOR_N)
+        ratio = (f0 / self.contact_reference_preload_n) ** self.contact_stiffness_exponent
+        rail = self.rail_friction_n + self.rail_friction_per_preload * f0
+        return dataclasses.replace(self, k3_n_per_m=self.k3_n_per_m * ratio,
+                                   tangential_stiffness_n_per_m=(
+                                       self.tangential_stiffness_n_per_m * ratio),
+                                   rail_friction_n=rail,
+                                   contact_stiffness_exponent=0.0,
+                                   rail_friction_per_preload=0.0)
 
     # -- plain-data round trip (for Dask workers, HDF5 attributes, JSON) --
     def to_dict(self) -> dict[str, float]:

@@ -286,6 +286,9 @@ def steps_per_cycle_for(params: MotorParams, drive: StackDrive, steps_per_cycle:
 def _kernel_row(p: MotorParams, drive: StackDrive) -> np.ndarray:
     """The motor's row of the kernel's parameter table (``_kernel.P_*`` columns, read-only;
     cached like :func:`_stability_step_s`)."""
+    if p.preload_dependent:
+        raise ValueError("a motor with preload-dependent terms must be resolved at each "
+                         "trajectory's preload first (MotorParams.at_preload)")
     tm = tip_motion(p, drive)
     c = longitudinal.damping_matrix(p, include_contact=False)
     kx = p.tangential_stiffness_n_per_m
@@ -443,6 +446,7 @@ def _thrust_curve(params: MotorParams, drive: StackDrive, preload: float):
 
 
 def _closed_form_one(params: MotorParams, drive: StackDrive, preload: float, load: float) -> float:
+    params = params.at_preload(preload)
     fe, vmax = _thrust_curve(params, drive, preload)
     if vmax == 0.0 or preload == 0.0:
         return 0.0
@@ -492,7 +496,7 @@ def auto_settle_cycles(params: MotorParams, drive: StackDrive, preload_n, load_n
     pre, lo = _batch_array("preload_n", pre, n), _batch_array("load_n", lo, n)
     worst = 0.0
     for f0, fl in zip(pre, lo):
-        fe, vmax = _thrust_curve(params, drive, float(f0))
+        fe, vmax = _thrust_curve(params.at_preload(float(f0)), drive, float(f0))
         if vmax == 0.0:
             continue
         v = _closed_form_one(params, drive, float(f0), float(fl))
@@ -518,9 +522,17 @@ def initial_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0,
     so full-contact runs start settled. The mover starts at rest at x = 0 with
     ``mover_velocity_m_s``, or when None at the closed-form steady velocity
     (:func:`closed_form_velocity_m_s`, within ``[-w x_P, w x_P]``; 0 with the drive off). The
-    tangential force starts at the load plus rail friction, within ``+-mu F_c``.
+    tangential force starts at the load plus rail friction, within ``+-mu F_c``. A motor with
+    preload-dependent terms is resolved at each trajectory's preload
+    (:meth:`MotorParams.at_preload`).
     """
     parts = [_batch_array("preload_n", preload_n), _batch_array("load_n", load_n)]
+    if params.preload_dependent:
+        n = max(a.shape[0] for a in parts + ([] if mover_velocity_m_s is None else
+                                            [_batch_array("mover_velocity_m_s",
+                                                          mover_velocity_m_s)]))
+        return initial_state_many([params] * n, drive, preload_n, load_n, mover_velocity_m_s,
+                                  t_s=t_s)
     if mover_velocity_m_s is not None:
         parts.append(_batch_array("mover_velocity_m_s", mover_velocity_m_s))
     batch = max(a.shape[0] for a in parts)
@@ -565,6 +577,8 @@ def initial_state_many(params_list: Sequence[MotorParams], drive: StackDrive, pr
     motors, index = _motor_index(params_list)
     batch = index.shape[0]
     pre = _batch_array("preload_n", preload_n, batch)
+    if any(p.preload_dependent for p in motors):
+        motors, index = _motor_index(_at_preloads([motors[j] for j in index], pre))
     lo = _batch_array("load_n", load_n, batch)
     vm = (None if mover_velocity_m_s is None
           else _batch_array("mover_velocity_m_s", mover_velocity_m_s, batch))
@@ -589,6 +603,10 @@ def advance(params: MotorParams, drive: StackDrive, state: SimState, duration_s:
     ``duration_s / ceil(duration_s / time_step_s(params, drive, steps_per_cycle,
     step_factor=step_factor))``.
     """
+    if params.preload_dependent:
+        return advance_many([params] * state.batch, drive, state, duration_s,
+                            preload_n=preload_n, load_n=load_n, record_stride=record_stride,
+                            steps_per_cycle=steps_per_cycle, step_factor=step_factor)
     return _advance([params], np.zeros(state.batch, dtype=np.int64), drive, state, duration_s,
                     preload_n, load_n, record_stride, steps_per_cycle, step_factor)
 
@@ -605,6 +623,9 @@ def advance_many(params_list: Sequence[MotorParams], drive: StackDrive, state: S
     ``record_stride > 0`` every motor must have the same step count (same step; else
     ``ValueError``): the trace has one time axis."""
     motors, index = _motor_index(params_list, state.batch)
+    if any(p.preload_dependent for p in motors):
+        pre = _batch_array("preload_n", preload_n, state.batch)
+        motors, index = _motor_index(_at_preloads([motors[j] for j in index], pre))
     return _advance(motors, index, drive, state, duration_s, preload_n, load_n, record_stride,
                     steps_per_cycle, step_factor)
 
@@ -630,6 +651,25 @@ def _motor_index(params_list: Sequence[MotorParams], batch: int | None = None
             motors.append(p)
         index[i] = j
     return motors, index
+
+
+def _at_preloads(params_list: Sequence[MotorParams], preload: np.ndarray) -> list[MotorParams]:
+    """``params_list`` with each preload-dependent motor resolved at its trajectory's preload
+    (:meth:`MotorParams.at_preload`; one object per distinct motor and preload), the others
+    unchanged (same objects)."""
+    seq = list(params_list)
+    if not any(isinstance(p, MotorParams) and p.preload_dependent for p in seq):
+        return seq
+    cache: dict[tuple[int, float], MotorParams] = {}
+    out = []
+    for p, f in zip(seq, np.broadcast_to(preload, (len(seq),))):
+        if isinstance(p, MotorParams) and p.preload_dependent:
+            key = (id(p), float(f))
+            if key not in cache:
+                cache[key] = p.at_preload(float(f))
+            p = cache[key]
+        out.append(p)
+    return out
 
 
 def _advance(motors: list[MotorParams], index: np.ndarray, drive: StackDrive, state: SimState,
@@ -739,6 +779,12 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
                          "[2, inf) (integer)")
     if not (math.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance = {tolerance!r} is outside the allowed range (0, inf)")
+    if params.preload_dependent:
+        return _steady_state_by_preload(params, drive, preload_n, load_n, settle_cycles=settle_cycles,
+                                        measure_cycles=measure, steps_per_cycle=steps_per_cycle,
+                                        window_cycles=window, tolerance=tolerance,
+                                        max_settle_cycles=max_settle_cycles,
+                                        step_factor=step_factor)
     state = initial_state(params, drive, preload_n, load_n)
     batch = state.batch
     pre = _batch_array("preload_n", preload_n, batch)
@@ -772,6 +818,39 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
         steps_per_cycle=spc, time_step_s=dt, frequency_hz=drive.frequency_hz,
         settled_cycles=settled_cycles, settled=settled, window_spread_m_s=win,
         standard_error_m_s=se)
+
+
+def _steady_state_by_preload(params: MotorParams, drive: StackDrive, preload_n, load_n,
+                             **kwargs: Any) -> SteadyState:
+    """:func:`steady_state` of a motor with preload-dependent terms: each distinct preload
+    runs its resolved motor (:meth:`MotorParams.at_preload`; every trajectory's result depends
+    on its own inputs only, so the split changes nothing else). The scalar fields are the
+    finest step's and the longest settling's."""
+    pre0 = _batch_array("preload_n", preload_n)
+    lo0 = _batch_array("load_n", load_n)
+    n = max(pre0.shape[0], lo0.shape[0])
+    pre, lo = _batch_array("preload_n", pre0, n), _batch_array("load_n", lo0, n)
+    parts = []
+    for f in np.unique(pre):
+        rows = np.flatnonzero(pre == f)
+        parts.append((rows, steady_state(params.at_preload(float(f)), drive, pre[rows], lo[rows],
+                                         **kwargs)))
+    if not parts:
+        return steady_state(params.at_preload(1.0), drive, pre, lo, **kwargs)
+    fields = {}
+    for name in ("preload_n", "load_n", "mean_velocity_m_s", "spread_m_s", "mean_normal_force_n",
+                 "contact_fraction", "settled_cycles", "settled", "window_spread_m_s",
+                 "standard_error_m_s"):
+        first = np.asarray(getattr(parts[0][1], name))
+        arr = np.empty(n, dtype=first.dtype)
+        for rows, ss in parts:
+            arr[rows] = getattr(ss, name)
+        fields[name] = arr
+    finest = max((ss for _, ss in parts), key=lambda ss: ss.steps_per_cycle)
+    return SteadyState(**fields, settle_cycles=max(ss.settle_cycles for _, ss in parts),
+                       measure_cycles=finest.measure_cycles,
+                       steps_per_cycle=finest.steps_per_cycle, time_step_s=finest.time_step_s,
+                       frequency_hz=finest.frequency_hz)
 
 
 def _settle_each(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray],

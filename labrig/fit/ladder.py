@@ -1,0 +1,176 @@
+"""The model ladder: the terms a real bench adds, each kept only when the data demand it.
+
+The base model fits k3, the foot gain, mu, gamma (and eps_c where identified). The ``term`` rows
+of :data:`labrig.fit.parameters.PARAMETERS` (rail friction, its part proportional to preload,
+the Hertzian preload exponent of the contact stiffness, stack mismatch, tilt; physical basis
+in ``docs/physics.md``, terms a real bench adds) are held at the nominal motor's values. Forward
+selection, one term per step:
+
+1. screen: at the current optimum, the linearised chi-squared reduction of freeing each
+   remaining term, ``(r . c_perp)^2 / |c_perp|^2`` (``r`` the whitened residuals, ``c_perp``
+   the term's Jacobian column with its projection on the free columns removed; zero when the
+   step would leave the term's bounds), one velocity evaluation per term;
+2. refit: the term with the largest predicted reduction is freed and the local passes run
+   from the current optimum;
+3. criterion: the Bayesian information criterion ``BIC = chi2 + k ln n`` (``k`` free
+   parameters, ``n`` points; chi-squared with the stated measurement errors, i.e. -2 ln L up
+   to a constant). The term is kept when ``BIC`` falls by at least
+   ``FitOptions.ladder_min_delta_bic`` (2: positive evidence on Kass and Raftery's scale);
+   otherwise the ladder stops. No quasi-likelihood rescaling by the base model's reduced
+   chi-squared: a base model that misses the data because it lacks a term would hide that
+   term behind its own misfit.
+
+Why BIC and not the likelihood-ratio test or AIC: the question is which physical terms the
+bench has (model identification), not the best predictor; BIC is consistent for that (the
+chance of keeping a term the bench does not have goes to 0 as points are added), where AIC
+keeps a spurious term with a fixed probability (~16 % per term); the likelihood-ratio test
+needs a significance level per step and its chi-squared law fails for a term at its bound
+(rail friction >= 0, half a chi-squared with one degree of freedom).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from labrig.fit.data import FitData
+from labrig.fit.model import Parametrisation, VelocityGroups
+from labrig.fit.passes import run_passes
+from labrig.fit.problem import Problem
+
+__all__ = ["LadderStep", "run_ladder", "bic"]
+
+log = logging.getLogger("labrig.fit")
+
+#: local passes and evaluations per pass of a ladder step (it starts at the optimum below it)
+LADDER_PASSES = 2
+LADDER_NFEV = 15
+
+
+@dataclass(frozen=True)
+class LadderStep:
+    """One rung: ``term`` freed (``"base"`` for the base model), chi-squared, points and free
+    parameters of its fit, ``bic`` (module docstring), ``delta_bic`` against the model kept
+    before it, ``predicted_delta_chi2`` from the screen, whether it was ``kept``, a ``note``."""
+
+    term: str
+    chi2: float
+    n_data: int
+    n_free: int
+    bic: float
+    delta_bic: float
+    predicted_delta_chi2: float
+    kept: bool
+    note: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def bic(chi2: float, n_data: int, n_free: int, scale: float = 1.0) -> float:
+    """``chi2 / scale + n_free ln n_data`` (module docstring, item 3)."""
+    return chi2 / scale + n_free * math.log(max(n_data, 1))
+
+
+def _chi2(problem: Problem, x: np.ndarray) -> float:
+    r = problem.residual(x)
+    return float(r @ r)
+
+
+def _screen(par: Parametrisation, problem: Problem, x: np.ndarray, terms: list[int]
+            ) -> dict[int, float]:
+    """Linearised chi-squared reduction of freeing each term (module docstring, item 1)."""
+    if not terms or problem.n_amp + problem.n_vel == 0:
+        return {}
+    r = problem.residual(x)
+    cols = problem.jacobian(x, phys=np.array(terms))
+    jf = problem.jacobian(x) if problem.idx.size else np.zeros((r.size, 0))
+    u = problem.split(x)
+    lo, hi = par.bounds()
+    out = {}
+    for c, j in enumerate(terms):
+        col = cols[:, c]
+        if jf.shape[1]:
+            coef, *_ = np.linalg.lstsq(jf, col, rcond=None)
+            col = col - jf @ coef
+        den = float(col @ col)
+        if not (den > 0 and math.isfinite(den)):
+            out[j] = 0.0
+            continue
+        step = -float(col @ r) / den  # r + col * step minimal
+        at_lo, at_hi = u[j] <= lo[j] + 1e-12, u[j] >= hi[j] - 1e-12
+        if (at_lo and step < 0) or (at_hi and step > 0):
+            out[j] = 0.0
+        else:
+            out[j] = float((col @ r) ** 2 / den)
+    return out
+
+
+def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: np.ndarray,
+               free: np.ndarray, opts: Any, spc: int, passes: list[dict], fitted: tuple
+               ) -> tuple[np.ndarray, np.ndarray, tuple, list[LadderStep]]:
+    """Forward selection over the term rows (module docstring) from the base fit ``fitted``
+    = (x, problem, amplitude reasons, velocity reasons) at ``u`` with ``free``. Returns (u,
+    free, fitted, steps) of the model kept. ``opts``: :class:`labrig.fit.engine.FitOptions`
+    (``terms``, ``ladder_min_delta_bic``)."""
+    x, problem = fitted[0], fitted[1]
+    chi2 = _chi2(problem, x)
+    n = problem.n_amp + problem.n_vel
+    k = int(free.sum())
+    dof = n - k
+    scale = 1.0
+    current = bic(chi2, n, k, scale)
+    steps = [LadderStep("base", chi2, n, k, current, 0.0, math.nan, True,
+                        "" if dof > 0 else "no degrees of freedom")]
+    names = par.names
+    wanted = opts.terms if opts.terms is not None else tuple(
+        q.name for q in par.table if q.role == "term")
+    remaining = [names.index(t) for t in wanted if t in names and not free[names.index(t)]]
+    # a rung starts at the optimum below it: fewer passes and evaluations than the base fit
+    step_opts = dataclasses.replace(opts, max_passes=min(opts.max_passes, LADDER_PASSES),
+                                    max_nfev=min(opts.max_nfev, LADDER_NFEV))
+    log.info("model ladder: base chi2 %.4g, %d points, %d free, BIC %.4g", chi2, n, k, current)
+    while remaining:
+        predicted = _screen(par, problem, x, remaining)
+        best = max(remaining, key=lambda j: predicted.get(j, 0.0))
+        gain = predicted.get(best, 0.0)
+        threshold = scale * (math.log(max(n, 1)) + opts.ladder_min_delta_bic)
+        if gain < threshold:
+            for j in remaining:
+                steps.append(LadderStep(names[j], math.nan, n, k + 1, math.nan, math.nan,
+                                        predicted.get(j, 0.0), False,
+                                        f"screened out: predicted chi2 reduction "
+                                        f"{predicted.get(j, 0.0):.3g} < {threshold:.3g}"))
+            log.info("model ladder: no remaining term predicts a chi2 reduction of %.3g",
+                     threshold)
+            break
+        trial = free.copy()
+        trial[best] = True
+        u2, x2, prob2, ar2, vr2 = run_passes(par, data, groups, u, trial, step_opts, spc,
+                                             passes, robust_first=False)
+        chi2_2 = _chi2(prob2, x2)
+        n2 = prob2.n_amp + prob2.n_vel
+        b2 = bic(chi2_2, n2, k + 1, scale)
+        delta = b2 - current
+        kept = delta <= -opts.ladder_min_delta_bic
+        note = "" if n2 == n else f"{n2} points used (base step {n})"
+        steps.append(LadderStep(names[best], chi2_2, n2, k + 1, b2, delta, gain, kept, note))
+        log.info("model ladder: %s free: chi2 %.4g, BIC %.4g (delta %+.3g, predicted chi2 "
+                 "reduction %.3g): %s", names[best], chi2_2, b2, delta, gain,
+                 "kept" if kept else "not kept")
+        remaining.remove(best)
+        if not kept:
+            for j in remaining:
+                steps.append(LadderStep(names[j], math.nan, n, k + 1, math.nan, math.nan,
+                                        predicted.get(j, 0.0), False,
+                                        "not tried: the ladder stopped at the step before"))
+            break
+        u, free, k, current, n = u2, trial, k + 1, b2, n2
+        x, problem = x2, prob2
+        fitted = (x2, prob2, ar2, vr2)
+    return u, free, fitted, steps
