@@ -207,9 +207,10 @@ def test_import_path_recovers_with_the_same_eps_verdict(fits, name, tmp_path, ca
 def test_force_amplitude_locked_to_k3_by_the_amplitude_curve(fits):
     # the amplitude curve fixes |A1| = g_F V |H1| ~ g_F V / k3 to ~0.4 %, the velocity data fix
     # dF = k3 |A1| to a few %: in (k3, g_F) the errors are locked together, in (k3, foot gain)
-    # not (notes section 8 saw k3-F_a +0.999)
+    # not (notes section 8 saw k3-F_a +0.999 from full-contact data; the contact-loss points
+    # the fit now uses carry k3 beyond dF, so the lock is a little looser)
     _, _, _, result = fits["stiff"]
-    assert result.correlation_of("k3_n_per_m", "force_gain_n_per_v") > 0.95
+    assert result.correlation_of("k3_n_per_m", "force_gain_n_per_v") > 0.85
     assert abs(result.correlation_of("k3_n_per_m", "foot_gain_m_per_v")) < 0.5
     rel = {n: result.parameters[n].std_error / result.parameters[n].value
            for n in ("k3_n_per_m", "force_gain_n_per_v", "foot_gain_m_per_v")}

@@ -1,0 +1,94 @@
+"""Recovery table of the fit over a Latin-hypercube set of simulated truths (issue 17 item 5).
+
+Truths: a scrambled Latin hypercube (``scipy.stats.qmc``, seed 17) over the physical box k3
+3e8-5e9 N/m (log), mu 0.1-0.6 (log), gamma 1-3, force gain +-30 % of paper's 0.076 N/V, rail
+friction 0-0.5 N and drive-end mass m1 3-10 g (contact loss included), plus the ``bench``
+preset. Each is a synthetic campaign (amplitude, preload, mechanical; the typical campaign of
+tests/test_fit.py) fitted from the nominal ``paper`` motor with the full model ladder, in the
+same run and on the same machine. Printed per truth: the truth, fitted value +- sigma, dev/sigma
+and the verdict for k3 and mu, the terms the ladder kept, and the fit's wall and CPU seconds.
+
+Goals: every truth's k3 and mu within 2 sigma, or called not identified; no parameter called
+identified with its value more than 3 sigma from the truth; no truth above 60 s of CPU.
+Usage: ``python benchmarks/bench_fit_recovery.py [N]`` (N truths from the hypercube, default 12).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+from scipy.stats import qmc
+
+from labrig.fit import fit_archive
+from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
+from labrig.physics import longitudinal
+from labrig.physics.kinematics import StackDrive
+from labrig.physics.params import load_motor
+
+GOAL_CPU_S = 60.0
+BOX = {  # name: (low, high, log scale)
+    "k3_n_per_m": (3e8, 5e9, True), "mu": (0.1, 0.6, True), "gamma": (1.0, 3.0, False),
+    "force_gain_n_per_v": (0.076 * 0.7, 0.076 * 1.3, False),
+    "rail_friction_n": (0.0, 0.5, False), "m1_kg": (0.003, 0.010, False),
+}
+
+
+def truths(n: int) -> list[tuple[str, dict]]:
+    """``n`` Latin-hypercube truths over :data:`BOX`, then the ``bench`` preset."""
+    sample = qmc.LatinHypercube(d=len(BOX), seed=17).random(n)
+    out = []
+    for k, s in enumerate(sample):
+        t = {}
+        for (name, (lo, hi, log)), x in zip(BOX.items(), s):
+            t[name] = float(math.exp(math.log(lo) + x * math.log(hi / lo)) if log
+                            else lo + x * (hi - lo))
+        out.append((f"lhs-{k:02d}", t))
+    bench = load_motor("bench")
+    out.append(("bench", {f: getattr(bench, f) for f in BOX}))
+    return out
+
+
+def _spec(truth) -> SyntheticCampaign:
+    df = longitudinal.contact_force_amplitude_n(truth, StackDrive.symmetric(2500, 100, 50))
+    return SyntheticCampaign(mechanical_preload_n=round(max(1.2 * df, 2.0), 1),
+                             measure_cycles=100)
+
+
+def main(n: int = 12) -> None:
+    paper = load_motor("paper")
+    rows, bad = [], 0
+    print(f"{'truth':<8} {'parameter':<11} {'truth':>10} {'fitted':>11} {'± sigma':>9} "
+          f"{'dev/σ':>7}  {'verdict':<15} {'terms kept':<28} {'wall s':>6} {'cpu s':>6}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, changes in truths(n):
+            truth = paper.replace(**changes)
+            path = os.path.join(tmp, f"{name}.h5")
+            write_synthetic_campaign(path, truth, _spec(truth), seed=11)
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = fit_archive(path, motor="paper", write=False, allow_poor=True)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            kept = ",".join(r.info.get("terms_kept", [])) or "-"
+            for pname in ("k3_n_per_m", "mu"):
+                p = r.parameters[pname]
+                dev = p.deviation_sigma
+                ok = (not p.identified) or (dev is not None and abs(dev) <= 2.0)
+                worst = p.identified and (dev is None or abs(dev) > 3.0)
+                bad += (not ok) + worst
+                verdict = "identified" if p.identified else "not identified"
+                print(f"{name:<8} {pname:<11} {p.truth:>10.4g} {p.value:>11.4g} "
+                      f"{p.std_error:>9.3g} {'' if dev is None else f'{dev:+.2f}':>7}  "
+                      f"{verdict:<15} {kept:<28} {wall:>6.1f} {cpu:>6.1f}")
+            rows.append((name, cpu))
+    over = [nm for nm, cpu in rows if cpu > GOAL_CPU_S]
+    print(f"recovery: {bad} violations of 'within 2 sigma or not identified; never identified "
+          f"beyond 3 sigma' over {len(rows)} truths (goal 0); CPU per fit max "
+          f"{max(c for _, c in rows):.1f} s (goal <= {GOAL_CPU_S:g} s; over: {over or 'none'})")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 12)
