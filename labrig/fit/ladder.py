@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from labrig.fit import progress
 from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation, VelocityGroups
 from labrig.fit.passes import run_passes
@@ -149,6 +150,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
             log.info("model ladder: no remaining term predicts a chi2 reduction of %.3g",
                      threshold)
             break
+        progress.stage("ladder", f"+ {names[best]}")
         trial = free.copy()
         trial[best] = True
         u2, x2, prob2, ar2, vr2 = run_passes(par, data, groups, u, trial, step_opts, spc,

@@ -34,7 +34,8 @@ log = logging.getLogger("labrig.fit")
 #: the displays: ``bar`` (tqdm), ``lines`` (one line per stage) or ``none``
 PROGRESS_MODES = ("bar", "lines", "none")
 #: share of a typical fit's wall time per stage (bar units; a stage not listed weighs 1)
-STAGE_WEIGHTS: dict[str, float] = {"scan": 5.0, "starts": 12.0, "local pass": 5.0}
+STAGE_WEIGHTS: dict[str, float] = {"scan": 5.0, "starts": 12.0, "local pass": 5.0,
+                                   "ladder": 8.0}
 #: local passes a fit is expected to take (up to ``FitOptions.max_passes``; most settle in 2-3)
 EXPECTED_PASSES = 3
 
