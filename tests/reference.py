@@ -148,3 +148,257 @@ def solve_ivp_reference(params: MotorParams, drive: StackDrive, preload_n: float
     vm = sol.y[-1]
     return ReferenceResult(sol.t, y1, fc, xm, vm, int(sol.nfev),
                            float((xm[-1] - xm[0]) / duration_s))
+
+
+# ----------------------------------------------------------------------------------------------
+# event-driven hybrid reference: exact contact changes and exact stick/slip (issue 22 item 2)
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HybridResult:
+    """Output of :func:`hybrid_reference` (one trajectory): ``mean_velocity_m_s`` over the
+    ``measure_cycles`` cycles after ``settle_cycles``; ``window_means_m_s`` the means of
+    ``windows`` equal parts of the measurement; ``standard_error_m_s`` their spread / sqrt(n);
+    ``events``: mode changes (contact, stick/slip, rail stick) in the whole run; ``nfev``
+    right-hand-side calls; ``final`` the state vector at the end."""
+
+    mean_velocity_m_s: float
+    window_means_m_s: np.ndarray
+    standard_error_m_s: float
+    events: int
+    nfev: int
+    final: np.ndarray
+
+
+def hybrid_reference(params: MotorParams, drive: StackDrive, preload_n: float, load_n: float,
+                     *, state: SimState | None = None, settle_cycles: int = 20,
+                     measure_cycles: int = 40, windows: int = 4, rtol: float = 1e-9,
+                     method: str = "LSODA") -> HybridResult:
+    """The equations of :mod:`labrig.physics.simulate` integrated by ``scipy.integrate.solve_ivp``
+    (LSODA or Radau) between events, with no regularisation:
+
+    * contact closed while ``min(F0 + k3 y_n, F0 + k3 y_n + c3 y_n') > 0`` (event on it), the
+      contact force then ``F0 + k3 y_n + c3 y_n'``; open: tangential force 0;
+    * stick: ``F_t' = k_x (v_tip - v_m)`` until ``|F_t| = mu F_c`` (event); slip of sign
+      ``s``: ``F_t = s mu F_c + eps u`` with the slip velocity ``u = v_tip - v_m - s mu F_c' /
+      k_x`` (the spring's rate, the ``eps u'`` term of time scale ``eps / k_x`` left out) until
+      ``s u = 0`` (event) -> stick;
+    * mover ``M v_m' = F_t - F_L - F_rail sgn(v_m)``; with rail friction the mover sticks at
+      ``v_m = 0`` (event) while ``|F_t - F_L| <= F_rail`` (event).
+
+    ``method``: LSODA (a segment whose event LSODA's dense output cannot bracket is redone by
+    Radau) or Radau. Compliant tangential contact only (finite ``k_x``). Starts from ``state`` (batch 1, at a
+    whole drive cycle) or :func:`initial_state`, at its time."""
+    from scipy.integrate import solve_ivp
+
+    p = params
+    kx = p.tangential_stiffness_n_per_m
+    if not math.isfinite(kx):
+        raise ValueError("hybrid_reference needs a finite tangential_stiffness_n_per_m")
+    if state is None:
+        state = initial_state(p, drive, preload_n, load_n)
+    if state.batch != 1:
+        raise ValueError(f"hybrid_reference needs a state of batch 1, got {state.batch}")
+    tm = tip_motion(p, drive)
+    w = drive.omega_rad_s
+    c = longitudinal.damping_matrix(p, include_contact=False)
+    c11, c12, c21, c22 = float(c[0, 0]), float(c[0, 1]), float(c[1, 0]), float(c[1, 1])
+    m1, m2, k1, k2, k3, c3 = (p.m1_kg, p.m2_kg, p.k1_n_per_m, p.k2_n_per_m, p.k3_n_per_m,
+                              p.contact_damping_n_s_per_m)
+    mu, eps, mass, rail = p.mu, p.viscous_n_s_per_m, p.mover_mass_kg, p.rail_friction_n
+    f0, fl = float(preload_n), float(load_n)
+    X, phx, F, phf = (tm.lateral_amplitude_m, tm.lateral_phase_rad, tm.force_amplitude_n,
+                      tm.force_phase_rad)
+    st = math.sin(p.tilt_rad)
+    sin, cos = math.sin, math.cos
+
+    def normal(t, y1, v1):
+        """(penetration force F0 + k3 y_n, raw contact force, its rate's parts)."""
+        yn = y1 + st * X * sin(w * t + phx)
+        vn = v1 + st * w * X * cos(w * t + phx)
+        pen = f0 + k3 * yn
+        return pen, pen + c3 * vn, vn
+
+    def longi(t, y, fc):
+        y1, y2, v1, v2 = y[0], y[1], y[2], y[3]
+        fac = F * sin(w * t + phf)
+        a1 = (fac - k1 * (y1 - y2) - (c11 * v1 + c12 * v2) - (fc - f0)) / m1
+        a2 = (-fac - k2 * y2 + k1 * (y1 - y2) - (c21 * v1 + c22 * v2)) / m2
+        return a1, a2
+
+    def forces(t, y, mode):
+        """(F_c, a1, a2, v_tip, F_t, u) in ``mode = (closed, tang, mover)``; ``tang`` 0 stick,
+        +-1 slip; ``mover`` 0 moving, 1 stuck at rest."""
+        closed, tang, _ = mode
+        pen, raw, vn = normal(t, y[0], y[2])
+        fc = raw if closed else 0.0
+        a1, a2 = longi(t, y, fc)
+        vtip = w * X * cos(w * t + phx) - st * y[2]
+        u = 0.0
+        if not closed:
+            ft = 0.0
+        elif tang == 0:
+            ft = y[4]
+        else:
+            an = a1 - st * w * w * X * sin(w * t + phx)
+            dfc = k3 * vn + c3 * an
+            u = vtip - y[6] - tang * mu * dfc / kx
+            ft = tang * mu * fc + eps * u
+        return fc, a1, a2, vtip, ft, u
+
+    def rhs(t, y, mode):
+        closed, tang, stuck = mode
+        fc, a1, a2, vtip, ft, u = forces(t, y, mode)
+        dft = kx * (vtip - y[6]) if (closed and tang == 0) else 0.0
+        if stuck:
+            am = 0.0
+        else:
+            sg = 1.0 if y[6] > 0 else (-1.0 if y[6] < 0 else 0.0)
+            am = (ft - fl - rail * sg) / mass
+        return [y[2], y[3], a1, a2, dft, y[6], am]
+
+    def choose(t, y, prev, fired=""):
+        """Mode after the event ``fired`` ("" at the start: from the state alone; ``y``
+        adjusted in place)."""
+        pen, raw, _ = normal(t, y[0], y[2])
+        closed = (not prev[0]) if fired == "contact" else (pen > 0 and raw > 0)
+        fc = max(raw, 0.0)
+        tang = 0
+        if not closed:
+            y[4] = 0.0
+        elif fired == "stick" or (fired == "" and abs(y[4]) > mu * fc):
+            tang = 1 if y[4] > 0 else -1
+            y[4] = tang * mu * fc
+        elif fired == "slip":
+            y[4] = prev[1] * mu * fc
+        elif prev[0] and prev[1] != 0 and fired != "contact":
+            tang = prev[1]
+        stuck = prev[2]
+        if fired == "rest":
+            y[6] = 0.0
+            ft = forces(t, y, (closed, tang, 1))[4]
+            stuck = 1 if abs(ft - fl) <= rail else 0
+        elif fired == "unstick":
+            stuck = 0
+        elif fired == "" and rail > 0 and y[6] == 0.0:
+            ft = forces(t, y, (closed, tang, 1))[4]
+            stuck = 1 if abs(ft - fl) <= rail else 0
+        return (closed, tang, stuck)
+
+    def make_events(mode):
+        closed, tang, stuck = mode
+        evs = []
+        names.clear()
+
+        def contact_ev(t, y):
+            pen, raw, _ = normal(t, y[0], y[2])
+            return min(pen, raw)
+        contact_ev.terminal = True  # type: ignore[attr-defined]
+        contact_ev.direction = -1.0 if closed else 1.0  # type: ignore[attr-defined]
+        evs.append(contact_ev)
+        names.append("contact")
+        if closed and tang == 0:
+            def stick_ev(t, y):
+                pen, raw, _ = normal(t, y[0], y[2])
+                return mu * raw - abs(y[4])
+            stick_ev.terminal = True  # type: ignore[attr-defined]
+            stick_ev.direction = -1.0  # type: ignore[attr-defined]
+            evs.append(stick_ev)
+            names.append("stick")
+        elif closed:
+            def slip_ev(t, y):
+                return tang * forces(t, y, mode)[5]
+            slip_ev.terminal = True  # type: ignore[attr-defined]
+            slip_ev.direction = -1.0  # type: ignore[attr-defined]
+            evs.append(slip_ev)
+            names.append("slip")
+        if rail > 0:
+            if stuck:
+                def unstick_ev(t, y):
+                    return rail - abs(forces(t, y, mode)[4] - fl)
+                unstick_ev.terminal = True  # type: ignore[attr-defined]
+                unstick_ev.direction = -1.0  # type: ignore[attr-defined]
+                evs.append(unstick_ev)
+                names.append("unstick")
+            else:
+                def rest_ev(t, y):
+                    return y[6]
+                rest_ev.terminal = True  # type: ignore[attr-defined]
+                rest_ev.direction = -1.0 if y_now[6] > 0 else 1.0  # type: ignore[attr-defined]
+                evs.append(rest_ev)
+                names.append("rest")
+        return evs
+
+    names: list[str] = []
+    period = 1.0 / drive.frequency_hz
+    # events are found by a sign change between steps: a step never spans a tenth of the
+    # foot's contact period nor a twentieth of the drive period
+    contact_period = 2 * math.pi * math.sqrt(m1 / (k1 + k3))
+    max_step = min(period / 20, contact_period / 10)
+    fallbacks = 0
+    t = float(state.t_s)
+    y_now = np.array([state.y1[0], state.y2[0], state.v1[0], state.v2[0],
+                      state.tangential_force_n[0], state.mover_x_m[0], state.mover_v_m_s[0]])
+    scale = np.array([1e-9, 1e-9, 1e-5, 1e-5, 1e-6, 1e-9, 1e-6])
+    mode = choose(t, y_now, (False, 0, 0))
+    total = int(settle_cycles) + int(measure_cycles)
+    marks = [t + settle_cycles * period + k * measure_cycles * period / windows
+             for k in range(windows + 1)]
+    x_marks: list[float] = []
+    events = nfev = 0
+    mark_i = 0
+    t_end = t + total * period
+    stalls = 0
+    while mark_i <= windows:
+        target = marks[mark_i]
+        if t >= target - 1e-15 * period:
+            x_marks.append(float(y_now[5]))
+            mark_i += 1
+            continue
+        m = mode
+        span = (t, min(target, t_end))
+        try:
+            sol = solve_ivp(lambda tt, yy: rhs(tt, yy, m), span, y_now, method=method,
+                            rtol=rtol, atol=scale * rtol * 10, events=make_events(m),
+                            max_step=max_step)
+        except ValueError:  # LSODA's dense output missed an event's bracket: this segment again
+            fallbacks += 1
+            sol = solve_ivp(lambda tt, yy: rhs(tt, yy, m), span, y_now, method="Radau",
+                            rtol=rtol, atol=scale * rtol * 10, events=make_events(m),
+                            max_step=max_step)
+        nfev += int(sol.nfev)
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed: {sol.message}")
+        t_new = float(sol.t[-1])
+        y_now = np.array(sol.y[:, -1], dtype=float)
+        if sol.status == 1:  # an event: change mode
+            events += 1
+            if m[2] == 0 and rail > 0 and abs(y_now[6]) < 1e-12:
+                y_now[6] = 0.0
+            stalls = stalls + 1 if t_new - t < 1e-12 * period else 0
+            if stalls > 50:
+                raise RuntimeError(f"hybrid_reference: mode chatter at t = {t_new!r} s")
+            fired = names[next(i for i, te in enumerate(sol.t_events) if len(te))]
+            mode = choose(t_new, y_now, m, fired)
+        t = t_new
+    xs = np.array(x_marks)
+    span = measure_cycles * period
+    wm = np.diff(xs) / (span / windows)
+    return HybridResult(float((xs[-1] - xs[0]) / span), wm,
+                        float(wm.std(ddof=1) / math.sqrt(windows)) if windows > 1 else 0.0,
+                        events, nfev, y_now)
+
+
+def kernel_window(params: MotorParams, drive: StackDrive, state: SimState, preload_n: float,
+                  load_n: float, cycles: int, steps_per_cycle: int, impact_steps: int
+                  ) -> float:
+    """Mean mover velocity (m/s) of the kernel over ``cycles`` drive cycles from ``state`` (at a
+    whole cycle) at exactly ``steps_per_cycle`` steps per cycle and ``impact_steps`` steps per
+    contact period in impacts: the step pair of ``steady_state(..., error_tolerance=...)``."""
+    from labrig.physics import simulate as S
+
+    arrays = state.arrays() + [state.timer()]
+    x0 = float(arrays[5][0])
+    period = 1.0 / drive.frequency_hz
+    S._run(params, drive, arrays, 0.0, cycles * steps_per_cycle, period / steps_per_cycle,
+           np.array([preload_n]), np.array([load_n]), 0, impact_steps)
+    return (float(arrays[5][0]) - x0) / (cycles * period)

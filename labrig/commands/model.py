@@ -2,7 +2,9 @@
 
 ``labrig model summary [--preset NAME] [--json]`` prints the longitudinal modes, resonance peak,
 flatness over 2.2-3.5 kHz, foot and lateral amplitudes, contact-force amplitude, the closed-form
-no-load speed and stall force (corrected Eq. 16) and the time-domain speed versus preload.
+no-load speed and stall force (corrected Eq. 16) with the closed form's domain and a warning
+where it differs from the time domain, and the time-domain speed versus preload with its error
+estimate (docs/physics-numerics.md).
 ``labrig model curves [--preset NAME] --out DIR`` writes CSV + PNG of the amplitude-frequency,
 thrust-velocity and speed-preload curves. The numbers come from :mod:`labrig.physics.summary`,
 the files from :mod:`labrig.report.model_curves`.
@@ -85,13 +87,34 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  no-load speed: {cf['no_load_speed_mm_s']:.3f} mm/s",
         f"  stall force:   {cf['stall_force_n']:.4f} N",
     ]
+    dom = cf.get("domain")
+    if dom is not None:
+        lines.append("  domain (heavy mover, rigid tangential contact, away from the modes): "
+                     + ("applies" if dom["applies"] else "outside"))
+        lines.extend(f"    - {r}" for r in dom["reasons"])
+    agr = cf.get("agreement")
+    if agr is not None:
+        lines.append(f"  at {agr['preload_n']:g} N: closed form {agr['closed_form_mm_s']:+.3f} "
+                     f"mm/s, time domain {agr['time_domain_mm_s']:+.3f} "
+                     f"+- {agr['time_domain_error_mm_s']:.3f} mm/s")
+        if "warning" in agr:
+            lines.append(f"  WARNING: {agr['warning']}")
     if td.get("available"):
         lines.append("time-domain no-load speed vs preload:")
-        lines.append("  preload (N)   speed (mm/s)   spread (mm/s)   contact (fraction of cycle)")
-        contact = td.get("contact_fraction", [float("nan")] * len(td["preloads_n"]))
-        for f0, v, sp, c in zip(td["preloads_n"], td["mean_velocity_mm_s"], td["spread_mm_s"],
-                                contact):
-            lines.append(f"  {f0:10.1f}   {v:12.4f}   {sp:13.4f}   {c:10.2f}")
+        n = len(td["preloads_n"])
+        if "error_mm_s" in td:
+            lines.append(f"  (error: discretisation + settling + 2 standard errors; requested "
+                         f"{100 * td['error_tolerance_relative']:g} %, floor "
+                         f"{td['error_floor_mm_s']:.4f} mm/s; * = not met)")
+        lines.append("  preload (N)   speed (mm/s)   error (mm/s)   spread (mm/s)   "
+                     "contact (fraction of cycle)")
+        contact = td.get("contact_fraction", [float("nan")] * n)
+        errors = td.get("error_mm_s", [float("nan")] * n)
+        met = td.get("error_met", [True] * n)
+        for f0, v, e, ok, sp, c in zip(td["preloads_n"], td["mean_velocity_mm_s"], errors, met,
+                                       td["spread_mm_s"], contact):
+            lines.append(f"  {f0:10.1f}   {v:12.4f}   {e:11.4f}{' ' if ok else '*'}   "
+                         f"{sp:13.4f}   {c:10.2f}")
         if "stall_force_n" in td:
             lines.append(f"time domain at {s['preload_n']:g} N: no-load speed "
                          f"{td['no_load_speed_mm_s']:.3f} mm/s, stall force "

@@ -81,6 +81,7 @@ default motor) the mover only rocks and the mean is erratic: look at ``standard_
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -97,7 +98,8 @@ __all__ = [
     "SimState", "Trace", "SteadyState", "time_step_s", "steps_per_cycle_for", "initial_state",
     "advance", "steady_state", "speed_vs_preload", "thrust_velocity_curve",
     "closed_form_velocity_m_s", "auto_settle_cycles", "impact_substeps", "is_stationary",
-    "initial_state_many", "advance_many", "STEP_FACTOR",
+    "initial_state_many", "advance_many", "STEP_FACTOR", "remaining_drift_m_s",
+    "ERROR_FLOOR_TIP_SPEED", "OBSERVED_ORDER", "STEP_ERROR_SAFETY",
 ]
 
 #: minimum / maximum number of settling cycles chosen by :func:`auto_settle_cycles`
@@ -117,6 +119,17 @@ HOLD_CONTACT_PERIODS = 1.0
 SETTLE_TIME_CONSTANTS = 6.0
 #: default accuracy factor of the step bound ``step_factor / w_max`` (:func:`time_step_s`)
 STEP_FACTOR = 0.3
+#: default absolute floor of the error criterion of :func:`steady_state`, in units of the peak
+#: tip speed ``w x_P`` (near-zero speeds are judged against it)
+ERROR_FLOOR_TIP_SPEED = 1e-3
+#: default number of step halvings :func:`steady_state` may add to meet ``error_tolerance``
+MAX_REFINEMENTS = 2
+#: observed order of the scheme in the mean velocity (docs/physics-numerics.md); Richardson's
+#: error of the finer of two runs at ``h`` and ``2 h`` is ``|v(h) - v(2 h)| / (2^p - 1)``
+OBSERVED_ORDER = 1.0
+#: factor on Richardson's step error (the observed order scatters, 0.8-1.2, between points:
+#: docs/physics-numerics.md)
+STEP_ERROR_SAFETY = 1.5
 
 
 # ----------------------------------------------------------------------------------------------
@@ -209,6 +222,13 @@ class SteadyState:
     ``window_spread_m_s``: standard deviation of the means of ``MEASURE_BLOCKS`` equal windows
     of the measurement (window-to-window spread); ``standard_error_m_s`` = that spread /
     sqrt(``MEASURE_BLOCKS``), the standard error of ``mean_velocity_m_s``.
+
+    With ``steady_state(..., error_tolerance=...)`` only (else None), per trajectory, m/s:
+    ``step_error_m_s`` (discretisation, Richardson over the last two steps),
+    ``settle_error_m_s`` (drift still to come), ``error_m_s`` (their sum + 2 standard errors),
+    ``error_allowed_m_s`` (the criterion), ``error_met`` (bool), ``extrapolated_velocity_m_s``
+    (Richardson's extrapolation, no error bar of its own), ``steps_per_cycle_each`` (int; the
+    scalar ``steps_per_cycle`` is then the largest, ``time_step_s`` the last run's).
     """
 
     preload_n: np.ndarray
@@ -226,6 +246,13 @@ class SteadyState:
     settled: np.ndarray | None = None
     window_spread_m_s: np.ndarray | None = None
     standard_error_m_s: np.ndarray | None = None
+    step_error_m_s: np.ndarray | None = None
+    settle_error_m_s: np.ndarray | None = None
+    error_m_s: np.ndarray | None = None
+    error_allowed_m_s: np.ndarray | None = None
+    error_met: np.ndarray | None = None
+    extrapolated_velocity_m_s: np.ndarray | None = None
+    steps_per_cycle_each: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -422,10 +449,12 @@ def _run_steps(drive: StackDrive, arrays: list[np.ndarray], t0: float, steps: _S
 
 
 def _run(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray], t0: float,
-         n_steps: int, dt: float, preload: np.ndarray, load: np.ndarray, stride: int):
-    """:func:`_run_steps` with one motor, ``n_steps`` steps of ``dt`` seconds for the batch."""
+         n_steps: int, dt: float, preload: np.ndarray, load: np.ndarray, stride: int,
+         impact_steps: int | None = None):
+    """:func:`_run_steps` with one motor, ``n_steps`` steps of ``dt`` seconds for the batch
+    (``impact_steps``: steps per contact period in impacts, None: the default)."""
     steps = _steps_of([params], np.zeros(preload.shape[0], dtype=np.int64), drive,
-                      lambda p: (int(n_steps), float(dt)))
+                      lambda p: (int(n_steps), float(dt)), impact_steps)
     return _run_steps(drive, arrays, t0, steps, preload, load, stride)
 
 
@@ -718,7 +747,9 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
                  settle_cycles: int | None = None, measure_cycles: int = 200,
                  steps_per_cycle: int = 400, window_cycles: int = WINDOW_CYCLES,
                  tolerance: float = SETTLE_TOLERANCE, max_settle_cycles: int = SETTLE_MAX_CYCLES,
-                 step_factor: float = STEP_FACTOR) -> SteadyState:
+                 step_factor: float = STEP_FACTOR, error_tolerance: float | None = None,
+                 error_floor: float = ERROR_FLOOR_TIP_SPEED,
+                 max_refinements: int = MAX_REFINEMENTS) -> SteadyState:
     """Steady state of a batch (preloads and loads broadcast): start at :func:`initial_state`,
     settle, then measure over ``measure_cycles`` whole cycles with a whole number of steps per
     cycle (:func:`steps_per_cycle_for`).
@@ -728,7 +759,16 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
     own ``window_cycles``-cycle window means, with the tolerance ``tolerance * max(|v|,
     w x_P / 100)`` on the drift still to come, up to ``max_settle_cycles``. Each trajectory's
     result depends on its own inputs only, never on the rest of the batch. ``step_factor``: the
-    accuracy factor of the step bound (:func:`time_step_s`)."""
+    accuracy factor of the step bound (:func:`time_step_s`).
+
+    ``error_tolerance`` (relative, e.g. 0.01; None = one run at the default step, today's cost):
+    each trajectory also runs at twice the step, and its discretisation error is estimated by
+    Richardson extrapolation at the scheme's observed order 1 (``step_error_m_s`` = |v(h) -
+    v(2h)| times ``STEP_ERROR_SAFETY``, docs/physics-numerics.md); the step is halved (up to ``max_refinements`` times, per
+    trajectory) until ``error_m_s <= max(error_tolerance |v|, error_floor w x_P)``
+    (``error_floor`` in units of the peak tip speed ``w x_P``). ``error_m_s`` = step error +
+    settling error (the drift still to come, from the stationarity test) + twice the standard
+    error; ``error_met`` says where the criterion holds."""
     measure = int(measure_cycles)
     if measure < 1 or measure != measure_cycles:
         raise ValueError(f"measure_cycles = {measure_cycles!r} is outside the allowed range "
@@ -739,46 +779,171 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
                          "[2, inf) (integer)")
     if not (math.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance = {tolerance!r} is outside the allowed range (0, inf)")
-    state = initial_state(params, drive, preload_n, load_n)
-    batch = state.batch
-    pre = _batch_array("preload_n", preload_n, batch)
-    lo = _batch_array("load_n", load_n, batch)
-    spc = steps_per_cycle_for(params, drive, steps_per_cycle, step_factor=step_factor)
-    period = 1.0 / drive.frequency_hz
-    dt = period / spc
-    arrays = state.arrays() + [state.timer()]
-    settled = np.ones(batch, dtype=bool)
+    settle: int | None = None
     if settle_cycles is not None:
         settle = int(settle_cycles)
         if settle < 0 or settle != settle_cycles:
             raise ValueError(f"settle_cycles = {settle_cycles!r} is outside the allowed range "
                              "[0, inf) (integer)")
+    pre0 = _batch_array("preload_n", preload_n)
+    lo0 = _batch_array("load_n", load_n)
+    batch = max(pre0.shape[0], lo0.shape[0])
+    pre = _batch_array("preload_n", pre0, batch)
+    lo = _batch_array("load_n", lo0, batch)
+    _check_preload(pre)
+    sf = _check_step_factor(step_factor)
+    run = functools.partial(_steady_run, params, drive, settle=settle, measure=measure,
+                            window=window, tolerance=float(tolerance),
+                            cap=int(max_settle_cycles))
+    if error_tolerance is None:
+        spc = steps_per_cycle_for(params, drive, steps_per_cycle, step_factor=sf)
+        return _result(run(pre, lo, spc, None), pre, lo, measure, spc, drive)
+    if not (math.isfinite(error_tolerance) and error_tolerance > 0):
+        raise ValueError(f"error_tolerance = {error_tolerance!r} is outside the allowed range "
+                         "(0, inf) (relative)")
+    if not (math.isfinite(error_floor) and error_floor >= 0):
+        raise ValueError(f"error_floor = {error_floor!r} is outside the allowed range [0, inf) "
+                         "(fraction of the peak tip speed)")
+    refinements = int(max_refinements)
+    if refinements < 0 or refinements != max_refinements:
+        raise ValueError(f"max_refinements = {max_refinements!r} is outside the allowed range "
+                         "[0, inf) (integer)")
+    return _steady_with_error(params, drive, pre, lo, run, measure, steps_per_cycle, sf,
+                              float(error_tolerance), float(error_floor), refinements)
+
+
+@dataclass
+class _Run:
+    """Raw per-trajectory result of :func:`_steady_run` (arrays of the sub-batch)."""
+
+    mean: np.ndarray
+    spread: np.ndarray
+    fc: np.ndarray
+    contact: np.ndarray
+    settled_cycles: np.ndarray
+    settled: np.ndarray
+    window: np.ndarray
+    se: np.ndarray
+    drift: np.ndarray
+    dt: float
+    final: list[np.ndarray]
+
+
+def _steady_run(params: MotorParams, drive: StackDrive, pre: np.ndarray, lo: np.ndarray,
+                spc: int, impact_steps: int | None, *, settle: int | None, measure: int,
+                window: int, tolerance: float, cap: int,
+                start: list[np.ndarray] | None = None) -> _Run:
+    """Settle and measure ``pre``/``lo`` at exactly ``spc`` steps per cycle, from
+    :func:`initial_state` or from ``start`` (the kernel's arrays at a whole cycle, copied)."""
+    if start is None:
+        state = initial_state(params, drive, pre, lo)
+        arrays = state.arrays() + [state.timer()]
+    else:
+        arrays = [np.array(a, copy=True) for a in start]
+    batch = pre.shape[0]
+    period = 1.0 / drive.frequency_hz
+    dt = period / spc
+    settled = np.ones(batch, dtype=bool)
+    drift = np.zeros(batch)
+    if settle is not None:
         if settle:
-            _run(params, drive, arrays, 0.0, settle * spc, dt, pre, lo, 0)
+            _run(params, drive, arrays, 0.0, settle * spc, dt, pre, lo, 0, impact_steps)
         settled_cycles = np.full(batch, settle, dtype=np.int64)
     else:
-        settled_cycles, settled = _settle_each(params, drive, arrays, pre, lo, spc, dt, window,
-                                               tolerance, int(max_settle_cycles))
+        settled_cycles, settled, drift = _settle_each(params, drive, arrays, pre, lo, spc, dt,
+                                                      window, tolerance, cap, impact_steps)
     x_start = arrays[5].copy()
     # every trajectory starts its measurement at a whole number of cycles: drive angle 0
-    recs, acc_fc, acc_n = _run(params, drive, arrays, 0.0, measure * spc, dt, pre, lo, spc)
+    recs, acc_fc, acc_n = _run(params, drive, arrays, 0.0, measure * spc, dt, pre, lo, spc,
+                               impact_steps)
     x_cycles = np.concatenate([x_start[:, None], recs[4]], axis=1)
     mean, spread, win, se = _measure_stats(x_cycles, period)
     n_steps = measure * spc
+    return _Run(mean, spread, acc_fc / n_steps, acc_n / n_steps, settled_cycles, settled, win,
+                se, drift, dt, arrays)
+
+
+def _result(r: _Run, pre: np.ndarray, lo: np.ndarray, measure: int, spc: int,
+            drive: StackDrive, **extra) -> SteadyState:
+    batch = pre.shape[0]
     return SteadyState(
-        preload_n=pre, load_n=lo, mean_velocity_m_s=mean, spread_m_s=spread,
-        mean_normal_force_n=acc_fc / n_steps, contact_fraction=acc_n / n_steps,
-        settle_cycles=int(settled_cycles.max()) if batch else 0, measure_cycles=measure,
-        steps_per_cycle=spc, time_step_s=dt, frequency_hz=drive.frequency_hz,
-        settled_cycles=settled_cycles, settled=settled, window_spread_m_s=win,
-        standard_error_m_s=se)
+        preload_n=pre, load_n=lo, mean_velocity_m_s=r.mean, spread_m_s=r.spread,
+        mean_normal_force_n=r.fc, contact_fraction=r.contact,
+        settle_cycles=int(r.settled_cycles.max()) if batch else 0, measure_cycles=measure,
+        steps_per_cycle=spc, time_step_s=r.dt, frequency_hz=drive.frequency_hz,
+        settled_cycles=r.settled_cycles, settled=r.settled, window_spread_m_s=r.window,
+        standard_error_m_s=r.se, **extra)
+
+
+def _steady_with_error(params: MotorParams, drive: StackDrive, pre: np.ndarray, lo: np.ndarray,
+                       run, measure: int, steps_per_cycle: int, sf: float, rel: float,
+                       floor: float, refinements: int) -> SteadyState:
+    """:func:`steady_state` with ``error_tolerance``: a run at ``h`` (at most the default step,
+    an even number of steps per cycle) settled from :func:`initial_state`, one at ``2 h``
+    settled again from its final state (settling once is what costs: the attractors differ by
+    the step error only), then per trajectory while the criterion fails and the step error
+    dominates it, ``h / 2`` from the last final state, at most ``refinements`` times."""
+    batch = pre.shape[0]
+    tip_speed = drive.omega_rad_s * tip_motion(params, drive).lateral_amplitude_m
+    spc_f = steps_per_cycle_for(params, drive, steps_per_cycle, step_factor=sf)
+    spc_f += spc_f % 2
+    base_impact = IMPACT_STEPS_PER_CONTACT_PERIOD if sf == STEP_FACTOR else _impact_steps(sf)
+    assert base_impact is not None
+
+    def impact(level: int) -> int:
+        # steps per contact period in impacts at level (0: the run at 2 h, 1: at h)
+        return max(10, int(round(base_impact * 2.0 ** (level - 1))))
+
+    def rescaled(arrays: list[np.ndarray], factor: float) -> list[np.ndarray]:
+        # the impact timer counts steps: scale it to the new step
+        out = [np.array(a, copy=True) for a in arrays]
+        out[-1] = np.ceil(out[-1] * factor).astype(np.int64)
+        return out
+
+    res = run(pre, lo, spc_f, impact(1))
+    coarse = run(pre, lo, spc_f // 2, impact(0), start=rescaled(res.final, 0.5))
+    v_coarse = coarse.mean.copy()
+    settled_cycles = res.settled_cycles + coarse.settled_cycles
+    spc_each = np.full(batch, spc_f, dtype=np.int64)
+    factor = 1.0 / (2.0 ** OBSERVED_ORDER - 1.0)
+    level = 1
+    while True:
+        step_err = STEP_ERROR_SAFETY * factor * np.abs(res.mean - v_coarse)
+        settle_err = res.drift
+        err = step_err + settle_err + 2.0 * res.se
+        allowed = np.maximum(rel * np.abs(res.mean), floor * tip_speed)
+        met = err <= allowed
+        todo = np.flatnonzero(~met & (step_err > 0.5 * allowed))
+        if level > refinements or todo.size == 0:
+            break
+        level += 1
+        spc_next = int(spc_each[todo].max()) * 2
+        nxt = run(pre[todo], lo[todo], spc_next, impact(level),
+                  start=rescaled([a[todo] for a in res.final], 2.0))
+        v_coarse[todo] = res.mean[todo]
+        settled_cycles[todo] += nxt.settled_cycles
+        for f in dataclasses.fields(_Run):
+            if f.name == "final":
+                for a, b in zip(res.final, nxt.final):
+                    a[todo] = b
+            elif f.name != "dt":
+                getattr(res, f.name)[todo] = getattr(nxt, f.name)
+        spc_each[todo] = spc_next
+    res.settled_cycles = settled_cycles
+    extrapolated = res.mean + factor * (res.mean - v_coarse)
+    return _result(res, pre, lo, measure, int(spc_each.max()) if batch else spc_f, drive,
+                   step_error_m_s=step_err, settle_error_m_s=settle_err, error_m_s=err,
+                   error_met=met, extrapolated_velocity_m_s=extrapolated,
+                   steps_per_cycle_each=spc_each, error_allowed_m_s=allowed)
 
 
 def _settle_each(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray],
                  pre: np.ndarray, lo: np.ndarray, spc: int, dt: float, window: int,
-                 tolerance: float, cap: int) -> tuple[np.ndarray, np.ndarray]:
+                 tolerance: float, cap: int, impact_steps: int | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance each trajectory of ``arrays`` (in place) window by window until it passes
-    :func:`is_stationary`; returns the cycles run and whether it passed, per trajectory."""
+    :func:`is_stationary`; returns the cycles run, whether it passed and the drift still to
+    come (m/s, :func:`remaining_drift_m_s`), per trajectory."""
     batch = pre.shape[0]
     period = 1.0 / drive.frequency_hz
     tip_speed = drive.omega_rad_s * tip_motion(params, drive).lateral_amplitude_m
@@ -787,11 +952,13 @@ def _settle_each(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray
     cycles = np.zeros(batch, dtype=np.int64)
     done = np.zeros(batch, dtype=bool)
     passed = np.zeros(batch, dtype=bool)
+    drift = np.zeros(batch)
     while not done.all():
         idx = np.flatnonzero(~done)
         sub = [a[idx].copy() for a in arrays]
         x0 = sub[5].copy()
-        recs, _, _ = _run(params, drive, sub, 0.0, window * spc, dt, pre[idx], lo[idx], spc)
+        recs, _, _ = _run(params, drive, sub, 0.0, window * spc, dt, pre[idx], lo[idx], spc,
+                          impact_steps)
         for a, s_ in zip(arrays, sub):
             a[idx] = s_
         x_cycles = np.concatenate([x0[:, None], recs[4]], axis=1)
@@ -808,7 +975,28 @@ def _settle_each(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray
                     done[b] = passed[b] = True
             if cycles[b] >= cap:
                 done[b] = True
-    return cycles, passed
+            if done[b]:
+                drift[b] = (remaining_drift_m_s(np.array(means[b]), np.array(errs[b]))
+                            if len(means[b]) >= 3 else abs(means[b][-1]))
+    return cycles, passed, drift
+
+
+def remaining_drift_m_s(means_m_s: np.ndarray, errors_m_s: np.ndarray) -> float:
+    """Estimate (m/s) of the drift of the window means still to come after the last window,
+    from the last three window means and their standard errors (the settling error of
+    :func:`steady_state`): 0 where the differences are noise (within twice their combined
+    standard error; the noise is in the standard error), ``|d2| r / (1 - r)`` (Aitken) where
+    they shrink geometrically (same sign, ratio r < 1), else ``|m3 - m1|`` (not settled: the
+    last two windows' change as a floor)."""
+    m1, m2, m3 = (float(v) for v in means_m_s[-3:])
+    e1, e2, e3 = (float(v) for v in errors_m_s[-3:])
+    d1, d2 = m2 - m1, m3 - m2
+    if abs(d1) <= 2 * math.hypot(e1, e2) and abs(d2) <= 2 * math.hypot(e2, e3):
+        return 0.0
+    if d1 * d2 > 0 and abs(d2) < abs(d1):
+        r = d2 / d1
+        return abs(d2) * r / (1 - r)
+    return abs(m3 - m1)
 
 
 def speed_vs_preload(params: MotorParams, drive: StackDrive, preloads_n, **kwargs) -> SteadyState:

@@ -2,8 +2,9 @@
 
 :func:`model_summary`: longitudinal modes, resonance peak, flatness over 2.2-3.5 kHz, foot and
 lateral amplitudes, contact-force amplitude, the closed-form no-load speed and stall force
-(corrected Eq. 16), the time-domain speed versus preload (with window spread, standard error
-and settling per preload) and stall force, and the measured-bench targets
+(corrected Eq. 16) with its domain (:mod:`labrig.physics.closed_form_domain`) and its agreement
+with the time domain, the time-domain speed versus preload (with its error estimate, window
+spread, standard error and settling per preload) and stall force, and the measured-bench targets
 (:mod:`labrig.physics.targets`).
 :func:`model_curves`: the amplitude-frequency, thrust-velocity and speed-preload curves as
 tables of SI columns.
@@ -19,15 +20,21 @@ import numpy as np
 
 from labrig.physics import longitudinal as lon
 from labrig.physics import simulate
+from labrig.physics.closed_form_domain import (AGREEMENT_FLOOR_TIP_SPEED, AGREEMENT_TOLERANCE,
+                                               closed_form_domain)
 from labrig.physics.kinematics import StackDrive, tip_motion
 from labrig.physics.params import MotorParams
 from labrig.physics.targets import targets_from_curves
 from labrig.physics.thrust import mean_normal_force_n, operating_point
 
-__all__ = ["PRELOADS_N", "CurveTable", "model_summary", "model_curves", "time_domain_stall"]
+__all__ = ["PRELOADS_N", "CurveTable", "model_summary", "model_curves", "time_domain_stall",
+           "closed_form_agreement", "ERROR_TOLERANCE"]
 
 #: preloads (N) of the time-domain speed-vs-preload table
 PRELOADS_N: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0)
+#: requested relative error of the time-domain speeds (absolute floor
+#: ``simulate.ERROR_FLOOR_TIP_SPEED`` of the peak tip speed)
+ERROR_TOLERANCE = 0.01
 
 
 def time_domain_stall(params: MotorParams, drive: StackDrive, preload_n: float,
@@ -70,25 +77,33 @@ def model_summary(params: MotorParams, drive: StackDrive, preload_n: float = 4.0
             "mean_normal_force_n": mean_normal_force_n(preload_n, op.delta_f_n),
             "no_load_speed_mm_s": op.no_load_speed_m_s() * 1e3,
             "stall_force_n": op.stall_force_n(),
+            "domain": closed_form_domain(params, drive, preload_n).to_dict(),
         },
     }
     if not time_domain:
         out["time_domain"] = {"available": False, "reason": "skipped (--no-time-domain)"}
         return out
-    ss = simulate.speed_vs_preload(params, drive, np.asarray(PRELOADS_N))
+    ss = simulate.speed_vs_preload(params, drive, np.asarray(PRELOADS_N),
+                                   error_tolerance=ERROR_TOLERANCE)
     out["time_domain"] = {
         "available": True,
         "preloads_n": list(PRELOADS_N),
         "mean_velocity_mm_s": [float(v) * 1e3 for v in np.asarray(ss.mean_velocity_m_s)],
+        "error_tolerance_relative": ERROR_TOLERANCE,
+        "error_floor_mm_s": simulate.ERROR_FLOOR_TIP_SPEED * op.tip_speed_m_s * 1e3,
         "spread_mm_s": [float(v) * 1e3 for v in np.asarray(ss.spread_m_s)],
         "contact_fraction": [float(c) for c in np.asarray(ss.contact_fraction)],
     }
-    for key in ("window_spread_m_s", "standard_error_m_s"):  # window-to-window, converged runs
+    for key in ("window_spread_m_s", "standard_error_m_s", "error_m_s", "step_error_m_s",
+                "settle_error_m_s"):  # window-to-window, converged runs
         if getattr(ss, key, None) is not None:
             out["time_domain"][key.replace("_m_s", "_mm_s")] = [
                 float(x) * 1e3 for x in np.asarray(getattr(ss, key))]
     if getattr(ss, "settled_cycles", None) is not None:
         out["time_domain"]["settled_cycles"] = [int(c) for c in np.asarray(ss.settled_cycles)]
+    if ss.error_met is not None:
+        out["time_domain"]["error_met"] = [bool(x) for x in ss.error_met]
+    out["closed_form"]["agreement"] = closed_form_agreement(params, drive, preload_n, ss)
     v0, stall = time_domain_stall(params, drive, preload_n,
                                   np.linspace(0.0, 2.0 * op.stall_force_n(), 41))
     if math.isfinite(stall):
@@ -98,6 +113,38 @@ def model_summary(params: MotorParams, drive: StackDrive, preload_n: float = 4.0
     if preload_n != 4.0:  # the targets' stall is the one at 4 N
         stall_4n = time_domain_stall(params, drive, 4.0, np.linspace(0.0, 1.2, 25))[1]
     out["targets"] = targets_from_curves(params, PRELOADS_N, ss, stall_4n).to_dict()
+    return out
+
+
+def closed_form_agreement(params: MotorParams, drive: StackDrive, preload_n: float,
+                          ss: simulate.SteadyState) -> dict[str, Any]:
+    """The closed-form no-load speed beside the time domain's at ``preload_n`` (N): the
+    preload's row of ``ss`` (a speed-vs-preload result) or a run of its own; ``warning`` when
+    they differ by more than ``AGREEMENT_TOLERANCE`` (relative, floor
+    ``AGREEMENT_FLOOR_TIP_SPEED`` of the peak tip speed)."""
+    pre = np.asarray(ss.preload_n)
+    hit = np.flatnonzero(pre == preload_n)
+    if hit.size:
+        i = int(hit[0])
+        v_td = float(ss.mean_velocity_m_s[i])
+        err = float(ss.error_m_s[i]) if ss.error_m_s is not None else math.nan
+    else:
+        one = simulate.steady_state(params, drive, preload_n, error_tolerance=ERROR_TOLERANCE)
+        v_td = float(one.mean_velocity_m_s[0])
+        err = float(one.error_m_s[0]) if one.error_m_s is not None else math.nan
+    v_cf = float(simulate.closed_form_velocity_m_s(params, drive, preload_n)[0])
+    tip = operating_point(params, drive, preload_n).tip_speed_m_s
+    allowed = max(AGREEMENT_TOLERANCE * abs(v_td), AGREEMENT_FLOOR_TIP_SPEED * tip)
+    out: dict[str, Any] = {
+        "preload_n": preload_n, "closed_form_mm_s": v_cf * 1e3, "time_domain_mm_s": v_td * 1e3,
+        "time_domain_error_mm_s": err * 1e3, "tolerance_relative": AGREEMENT_TOLERANCE,
+        "tolerance_floor_mm_s": AGREEMENT_FLOOR_TIP_SPEED * tip * 1e3,
+        "agrees": abs(v_cf - v_td) <= allowed}
+    if not out["agrees"]:
+        out["warning"] = (f"closed form {v_cf * 1e3:+.3f} mm/s against time domain "
+                          f"{v_td * 1e3:+.3f} mm/s at {preload_n:g} N: differ by more than "
+                          f"{100 * AGREEMENT_TOLERANCE:g} % (floor {AGREEMENT_FLOOR_TIP_SPEED:g}"
+                          " of the tip speed); use the time domain")
     return out
 
 
