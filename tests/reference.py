@@ -252,7 +252,8 @@ def hybrid_reference(params: MotorParams, drive: StackDrive, preload_n: float, l
         if stuck:
             am = 0.0
         else:
-            sg = 1.0 if y[6] > 0 else (-1.0 if y[6] < 0 else 0.0)
+            v = y[6] if y[6] != 0.0 else ft - fl  # just unstuck: moves the way the force pushes
+            sg = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
             am = (ft - fl - rail * sg) / mass
         return [y[2], y[3], a1, a2, dft, y[6], am]
 
@@ -284,7 +285,7 @@ def hybrid_reference(params: MotorParams, drive: StackDrive, preload_n: float, l
             stuck = 1 if abs(ft - fl) <= rail else 0
         return (closed, tang, stuck)
 
-    def make_events(mode):
+    def make_events(mode, t_now):
         closed, tang, stuck = mode
         evs = []
         names.clear()
@@ -323,7 +324,8 @@ def hybrid_reference(params: MotorParams, drive: StackDrive, preload_n: float, l
                 def rest_ev(t, y):
                     return y[6]
                 rest_ev.terminal = True  # type: ignore[attr-defined]
-                rest_ev.direction = -1.0 if y_now[6] > 0 else 1.0  # type: ignore[attr-defined]
+                v0 = y_now[6] if y_now[6] != 0.0 else forces(t_now, y_now, mode)[4] - fl
+                rest_ev.direction = -1.0 if v0 > 0 else 1.0  # type: ignore[attr-defined]
                 evs.append(rest_ev)
                 names.append("rest")
         return evs
@@ -358,12 +360,12 @@ def hybrid_reference(params: MotorParams, drive: StackDrive, preload_n: float, l
         span = (t, min(target, t_end))
         try:
             sol = solve_ivp(lambda tt, yy: rhs(tt, yy, m), span, y_now, method=method,
-                            rtol=rtol, atol=scale * rtol * 10, events=make_events(m),
+                            rtol=rtol, atol=scale * rtol * 10, events=make_events(m, t),
                             max_step=max_step)
         except ValueError:  # LSODA's dense output missed an event's bracket: this segment again
             fallbacks += 1
             sol = solve_ivp(lambda tt, yy: rhs(tt, yy, m), span, y_now, method="Radau",
-                            rtol=rtol, atol=scale * rtol * 10, events=make_events(m),
+                            rtol=rtol, atol=scale * rtol * 10, events=make_events(m, t),
                             max_step=max_step)
         nfev += int(sol.nfev)
         if not sol.success:

@@ -38,10 +38,29 @@ def test_summary_text_shows_the_time_domain_simulator(capsys):
     assert "Hz" in out and "mm/s" in out and "N" in out
     pre = np.array([1, 2, 3, 4, 6, 8, 10, 12], float)
     ss = simulate.speed_vs_preload(load_motor("paper"), StackDrive.symmetric(
-        frequency_hz=2500.0, vpp=100.0, offset_v=50.0, phase_deg=90.0), pre)
+        frequency_hz=2500.0, vpp=100.0, offset_v=50.0, phase_deg=90.0), pre,
+        error_tolerance=0.01)
     rows = [line.split() for line in out.splitlines()]
-    for f0, v, sp, c in zip(pre, ss.mean_velocity_m_s, ss.spread_m_s, ss.contact_fraction):
-        assert [f"{f0:.1f}", f"{v * 1e3:.4f}", f"{sp * 1e3:.4f}", f"{c:.2f}"] in rows
+    for f0, v, e, ok, sp, c in zip(pre, ss.mean_velocity_m_s, ss.error_m_s, ss.error_met,
+                                   ss.spread_m_s, ss.contact_fraction):
+        err = f"{e * 1e3:.4f}" + ("" if ok else "*")
+        assert [f"{f0:.1f}", f"{v * 1e3:.4f}", err, f"{sp * 1e3:.4f}", f"{c:.2f}"] in rows
+    # the closed form's domain and its disagreement with the time domain at the 4 N preload
+    assert "outside" in out and "tangential compliance" in out
+    assert "WARNING: closed form" in out
+
+
+def test_summary_json_warns_outside_the_closed_form_domain(capsys):
+    """paper at 765 Hz, 11 N (issue 22): closed form +2.013 mm/s, time domain about -0.45."""
+    assert main(["model", "summary", "--json", "--frequency", "765", "--preload", "11"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    dom, agr = s["closed_form"]["domain"], s["closed_form"]["agreement"]
+    assert dom["applies"] is False and any("near a mode" in r for r in dom["reasons"])
+    assert agr["closed_form_mm_s"] == pytest.approx(2.013, abs=1e-3)
+    assert agr["time_domain_mm_s"] == pytest.approx(-0.451, abs=0.01)
+    assert agr["agrees"] is False and "warning" in agr
+    td = s["time_domain"]
+    assert len(td["error_mm_s"]) == 8 and all(e >= 0 for e in td["error_mm_s"])
 
 
 def test_curves_write_csv_and_png(tmp_path, capsys):

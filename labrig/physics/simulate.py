@@ -70,8 +70,12 @@ equals its single-motor run bit for bit.
 Steady state (:func:`steady_state`): each trajectory settles on its own, window by window,
 until :func:`is_stationary` passes on its own window means, so a result does not depend on the
 rest of its batch; ``window_spread_m_s`` and ``standard_error_m_s`` report the measurement's
-window-to-window spread. Halving the step and doubling the settling move the mean velocity by
-<= 0.1 % in full contact and <= 0.2 % in the hammering regime (tests/test_simulate_convergence.py).
+window-to-window spread. The scheme is first order in the mean velocity (docs/physics-numerics.md):
+halving the step moves it by about half its error, so "halving moves it by <= x" bounds the error
+by about 2x, not x. Against the event-driven reference (tests/test_reference_solver.py) the
+default step is off by 0.1-0.2 % of the speed in full contact at ``paper`` (more where the
+speed is small against the tip speed: +1.7 % at 9.5 N). ``error_tolerance=`` gives each result
+its own estimate (Richardson over a step pair + settling drift) and refines the step to meet it.
 
 Known limits: in stick the tangential spring and the mover form an undamped oscillator at
 ``sqrt(k_x / M)`` (no tangential damping in the model): after the drive stops, a compliant-contact
