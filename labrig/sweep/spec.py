@@ -21,18 +21,43 @@ from labrig.physics.amplifier import AmplifierSpec
 from labrig.physics.params import MotorParams, check_range, load_motor
 
 __all__ = ["SweepSpec", "Input", "load_spec", "parse_spec", "OUTPUTS", "DRIVE_INPUTS",
-           "input_units", "SIM_DEFAULTS"]
+           "input_units", "SIM_DEFAULTS", "ERROR_OUTPUTS", "DEFAULT_OUTPUTS"]
 
-#: outputs a sweep can compute: name -> (unit, meaning)
+#: outputs a sweep can compute: name -> (unit, meaning); the input-power conventions are
+#: defined in docs/sweeps.md ("Input power and efficiency")
 OUTPUTS: dict[str, tuple[str, str]] = {
     "no_load_speed_m_s": ("m/s", "time-domain steady mover speed at zero load"),
     "stall_force_n": ("N", "load where the steady speed crosses zero"),
     "max_power_w": ("W", "max load x speed over the thrust-velocity curve"),
-    "efficiency": ("1", "max mechanical power / electrical input power of the two stacks"),
+    "efficiency": ("1", "max_power_w / input_power_reactive_w (reactive convention: "
+                        "sum C Vpp^2 f, a linear amplifier with rails at 0 and Vpp)"),
+    "efficiency_reactive": ("1", "max_power_w / input_power_reactive_w (= efficiency)"),
+    "efficiency_supply": ("1", "max_power_w / input_power_supply_w (amplifier supply draw "
+                               "from its rails)"),
+    "efficiency_dielectric": ("1", "max_power_w / input_power_dielectric_w (stack dielectric "
+                                   "loss only)"),
+    "input_power_reactive_w": ("W", "reactive convention: sum over the stacks of C Vpp^2 f"),
+    "input_power_supply_w": ("W", "supply draw of a linear amplifier from its rails "
+                                  "supply_min_v, supply_max_v: sum C Vpp (V+ - V-) f"),
+    "input_power_dielectric_w": ("W", "dielectric loss of the stacks: sum (1/2) w C "
+                                      "(Vpp/2)^2 loss_tangent"),
     "contact_fraction": ("1", "fraction of time in contact at zero load"),
     "step_per_cycle_m": ("m", "mean mover displacement per drive cycle at zero load"),
     "resonance_hz": ("Hz", "first undamped longitudinal mode"),
 }
+#: outputs of a spec that lists none (those before the power conventions and error estimates)
+DEFAULT_OUTPUTS: tuple[str, ...] = ("no_load_speed_m_s", "stall_force_n", "max_power_w",
+                                    "efficiency", "contact_fraction", "step_per_cycle_m",
+                                    "resonance_hz")
+#: outputs with an error estimate: with ``sweep.error_tolerance`` each listed one gets an
+#: ``<output>_error`` companion (same unit; docs/sweeps.md)
+ERROR_OUTPUTS: tuple[str, ...] = ("no_load_speed_m_s", "step_per_cycle_m", "stall_force_n",
+                                  "max_power_w", "efficiency", "efficiency_reactive",
+                                  "efficiency_supply", "efficiency_dielectric")
+for _name in ERROR_OUTPUTS:
+    OUTPUTS[f"{_name}_error"] = (OUTPUTS[_name][0], f"error estimate of {_name} (discretisation "
+                                 "+ settling + 2 standard errors, propagated)")
+del _name
 
 #: drive, preload and electrical inputs (not MotorParams fields): name -> (unit, lo, hi, lo_open,
 #: default)
@@ -43,7 +68,15 @@ DRIVE_INPUTS: dict[str, tuple[str, float, float, bool, float]] = {
     "phase_deg": ("deg", -math.inf, math.inf, False, 90.0),
     "preload_n": ("N", 0.0, math.inf, False, 4.0),
     "stack_capacitance_f": ("F", 0.0, math.inf, True, AmplifierSpec().load_capacitance_f),
+    "supply_min_v": ("V", -math.inf, math.inf, False, AmplifierSpec().output_min_v),
+    "supply_max_v": ("V", -math.inf, math.inf, False, AmplifierSpec().output_max_v),
+    "loss_tangent": ("1", 0.0, math.inf, False, 0.02),
 }
+#: drive inputs whose defaults are written into ``SweepSpec.fixed`` (the power-convention inputs
+#: supply_min_v, supply_max_v, loss_tangent enter ``fixed`` only when given, so the identity of
+#: a spec that does not use them is what it was)
+_FILLED_INPUTS = ("frequency_hz", "vpp_v", "offset_v", "phase_deg", "preload_n",
+                  "stack_capacitance_f")
 
 #: simulation settings in ``[sweep]`` and their defaults (None: the simulator's own choice)
 SIM_DEFAULTS: dict[str, int | None] = {
@@ -52,7 +85,7 @@ SIM_DEFAULTS: dict[str, int | None] = {
 }
 
 _SWEEP_KEYS = {"name", "motor", "outputs", "sampling", "n_samples", "seed", "chunk",
-               "description", *SIM_DEFAULTS}
+               "description", "error_tolerance", *SIM_DEFAULTS}
 _SAMPLINGS = ("grid", "latin_hypercube")
 _GRID_KINDS = ("grid", "log_grid", "values")
 _LHS_KINDS = ("range", "log_range")
@@ -97,7 +130,7 @@ class SweepSpec:
     chunk: int
     fixed: dict[str, float]
     inputs: tuple[Input, ...]
-    sim: dict[str, int | None]
+    sim: dict[str, Any]
 
     @property
     def input_names(self) -> list[str]:
@@ -286,7 +319,7 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
         base = load_motor(motor_path if motor_ref.endswith(".toml") else motor_ref)
     except (ValueError, FileNotFoundError) as exc:
         raise ValueError(f"sweep spec {src}: sweep.motor = {motor_ref!r}: {exc}") from None
-    outputs = sw.get("outputs", list(OUTPUTS))
+    outputs = sw.get("outputs", list(DEFAULT_OUTPUTS))
     if not isinstance(outputs, list) or not outputs:
         raise ValueError(f"sweep spec {src}: sweep.outputs must be a non-empty list of "
                          f"{', '.join(OUTPUTS)}")
@@ -303,11 +336,25 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
     n_samples = _int(src, "sweep.n_samples", sw.get("n_samples", 100), 1)
     seed = _int(src, "sweep.seed", sw.get("seed", 0), 0)
     chunk = _int(src, "sweep.chunk", sw.get("chunk", 32), 1)
-    sim: dict[str, int | None] = dict(SIM_DEFAULTS)
+    sim: dict[str, Any] = dict(SIM_DEFAULTS)
     for key, lo in (("steps_per_cycle", 1), ("measure_cycles", 1), ("settle_cycles", 0),
                     ("loads", 2), ("refine_loads", 0)):
         if key in sw:
             sim[key] = _int(src, f"sweep.{key}", sw[key], lo)
+    if "error_tolerance" in sw:  # only when given: the identity of other specs is unchanged
+        tol = sw["error_tolerance"]
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (
+                math.isfinite(tol) and tol > 0):
+            raise ValueError(f"sweep spec {src}: sweep.error_tolerance = {tol!r} is outside the "
+                             "allowed range (0, inf) (relative error of each steady speed)")
+        sim["error_tolerance"] = float(tol)
+    errors = [o for o in outputs if o.endswith("_error")]
+    if errors and "error_tolerance" not in sim:
+        raise ValueError(f"sweep spec {src}: sweep.outputs: {errors[0]!r} needs "
+                         "sweep.error_tolerance (e.g. 0.01)")
+    if "error_tolerance" in sim:
+        outputs = outputs + [f"{o}_error" for o in outputs
+                             if o in ERROR_OUTPUTS and f"{o}_error" not in outputs]
 
     fixed_in = doc.get("fixed", {})
     if not isinstance(fixed_in, dict):
@@ -315,13 +362,18 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
     inputs_in = doc.get("inputs", {})
     if not isinstance(inputs_in, dict):
         raise ValueError(f"sweep spec {src}: [inputs] must be a table")
-    fixed: dict[str, float] = {k: v[4] for k, v in DRIVE_INPUTS.items()}
+    fixed: dict[str, float] = {k: DRIVE_INPUTS[k][4] for k in _FILLED_INPUTS}
     for key, value in fixed_in.items():
         _known(src, f"fixed.{key}", key)
         v = _num(src, f"fixed.{key}", value)
         _check_value(src, f"fixed.{key}", key, v)
         fixed[key] = v
     inputs = tuple(_parse_input(src, k, t, sampling) for k, t in inputs_in.items())
+    rails = [fixed.get("supply_min_v", DRIVE_INPUTS["supply_min_v"][4]),
+             fixed.get("supply_max_v", DRIVE_INPUTS["supply_max_v"][4])]
+    if not rails[1] > rails[0] and not {"supply_min_v", "supply_max_v"} & set(inputs_in):
+        raise ValueError(f"sweep spec {src}: fixed.supply_max_v = {rails[1]!r} V must be above "
+                         f"supply_min_v = {rails[0]!r} V")
     if sampling == "latin_hypercube" and not inputs:
         raise ValueError(f"sweep spec {src}: sampling = 'latin_hypercube' needs at least one "
                          "input in [inputs]")

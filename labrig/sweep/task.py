@@ -17,14 +17,25 @@ import numpy as np
 
 from labrig.physics import longitudinal
 from labrig.physics import simulate as S
+from labrig.physics.amplifier import AmplifierSpec
 from labrig.physics.kinematics import StackDrive
 from labrig.physics.params import MotorParams
 
 __all__ = ["evaluate_chunk", "evaluate_variant", "variant_setup", "stall_and_power",
-           "input_power_w", "LOAD_OUTPUTS", "NO_LOAD_OUTPUTS"]
+           "input_power_w", "input_powers_w", "LOAD_OUTPUTS", "NO_LOAD_OUTPUTS",
+           "POWER_CONVENTIONS", "DEFAULT_LOSS_TANGENT"]
 
+#: input-power conventions (docs/sweeps.md): output suffix -> meaning
+POWER_CONVENTIONS = {
+    "reactive": "sum C Vpp^2 f (linear amplifier with rails at 0 and Vpp, no recovery)",
+    "supply": "sum C Vpp (V+ - V-) f (linear amplifier's draw from its rails V-, V+)",
+    "dielectric": "sum (1/2) w C (Vpp/2)^2 tan(delta) (stack dielectric loss only)",
+}
+#: loss tangent of the stacks' dielectric when the spec gives none (PZT stacks: 0.01-0.03)
+DEFAULT_LOSS_TANGENT = 0.02
 #: outputs that need the thrust-velocity curve (loads > 0)
-LOAD_OUTPUTS = ("stall_force_n", "max_power_w", "efficiency")
+LOAD_OUTPUTS = ("stall_force_n", "max_power_w", "efficiency", "efficiency_reactive",
+                "efficiency_supply", "efficiency_dielectric")
 #: outputs that need the zero-load steady state
 NO_LOAD_OUTPUTS = ("no_load_speed_m_s", "contact_fraction", "step_per_cycle_m")
 
@@ -50,11 +61,33 @@ def input_power_w(drive: StackDrive, capacitance_f: float) -> float:
     return float(np.sum(capacitance_f * vpp ** 2 * drive.frequency_hz))
 
 
-def _sim_kwargs(sim: Mapping[str, Any]) -> dict[str, int]:
-    out = {"steps_per_cycle": int(sim.get("steps_per_cycle") or 400),
-           "measure_cycles": int(sim.get("measure_cycles") or 200)}
+def input_powers_w(drive: StackDrive, capacitance_f: float, supply_min_v: float,
+                   supply_max_v: float, loss_tangent: float) -> dict[str, float]:
+    """Input power (W) of the two stacks (capacitors ``C``) under each of
+    :data:`POWER_CONVENTIONS`: ``reactive`` (:func:`input_power_w`), ``supply`` (each cycle a
+    linear amplifier draws the charge ``C Vpp`` from its ``V+`` rail while charging and sinks
+    it into its ``V-`` rail while discharging: ``C Vpp (V+ - V-) f`` per stack) and
+    ``dielectric`` (``(1/2) w C V0^2 tan(delta)`` per stack, ``V0 = Vpp / 2``)."""
+    if not supply_max_v > supply_min_v:
+        raise ValueError(f"supply_max_v = {supply_max_v!r} V must be above supply_min_v = "
+                         f"{supply_min_v!r} V")
+    vpp = 2.0 * np.array([drive.amplitude1_v, drive.amplitude2_v])
+    f = drive.frequency_hz
+    return {
+        "reactive": input_power_w(drive, capacitance_f),
+        "supply": float(np.sum(capacitance_f * vpp * (supply_max_v - supply_min_v) * f)),
+        "dielectric": float(np.sum(0.5 * drive.omega_rad_s * capacitance_f * (vpp / 2) ** 2
+                                   * loss_tangent)),
+    }
+
+
+def _sim_kwargs(sim: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {"steps_per_cycle": int(sim.get("steps_per_cycle") or 400),
+                           "measure_cycles": int(sim.get("measure_cycles") or 200)}
     if sim.get("settle_cycles") is not None:
         out["settle_cycles"] = int(sim["settle_cycles"])
+    if sim.get("error_tolerance") is not None:
+        out["error_tolerance"] = float(sim["error_tolerance"])
     return out
 
 
@@ -93,7 +126,8 @@ def stall_and_power(loads_n: np.ndarray, speeds_m_s: np.ndarray) -> tuple[float,
 
 
 def evaluate_variant(motor: MotorParams, drive: StackDrive, preload_n: float,
-                     capacitance_f: float, outputs: Sequence[str], sim: Mapping[str, Any]
+                     capacitance_f: float, outputs: Sequence[str], sim: Mapping[str, Any],
+                     electrical: Mapping[str, float] | None = None
                      ) -> tuple[dict[str, float], float]:
     """Outputs of one variant (SI, see ``docs/sweeps.md``) and the trajectory-seconds simulated.
 
@@ -101,21 +135,36 @@ def evaluate_variant(motor: MotorParams, drive: StackDrive, preload_n: float,
     mean friction force cannot exceed ``mu F0``, so ``sim["loads"] - 1`` loads evenly over
     ``(0, mu F0]`` bracket the stall in one batch; ``sim["refine_loads"]`` more loads inside the
     bracket are a second batch. A variant not moving forward at zero load (speed <= 2 standard
-    errors of its per-cycle mean) has stall force and power 0."""
+    errors of its per-cycle mean) has stall force and power 0.
+
+    ``electrical``: ``supply_min_v``, ``supply_max_v`` (V) and ``loss_tangent`` of the power
+    conventions (defaults: the ``AmplifierSpec`` rails, :data:`DEFAULT_LOSS_TANGENT`). With
+    ``sim["error_tolerance"]`` every steady state carries its error estimate and the
+    ``<output>_error`` outputs are filled (docs/sweeps.md)."""
     kw = _sim_kwargs(sim)
     out: dict[str, float] = {}
     sim_s = 0.0
-    want = set(outputs)
+    want = {o[:-len("_error")] if o.endswith("_error") else o for o in outputs}
+    el = dict(electrical or {})
+    amp = AmplifierSpec()
+    powers = input_powers_w(drive, capacitance_f, float(el.get("supply_min_v", amp.output_min_v)),
+                            float(el.get("supply_max_v", amp.output_max_v)),
+                            float(el.get("loss_tangent", DEFAULT_LOSS_TANGENT)))
+    for name, value in powers.items():
+        out[f"input_power_{name}_w"] = value
     if "resonance_hz" in want:
         out["resonance_hz"] = float(longitudinal.modes(motor)[0][0])
     if not want & (set(LOAD_OUTPUTS) | set(NO_LOAD_OUTPUTS)):
-        return out, sim_s
+        return {k: out[k] for k in outputs}, sim_s
     r0 = S.steady_state(motor, drive, preload_n, 0.0, **kw)
     sim_s += _sim_seconds(r0)
     v0 = float(r0.mean_velocity_m_s[0])
+    e0 = _error(r0)[0]
     out["no_load_speed_m_s"] = v0
+    out["no_load_speed_m_s_error"] = e0
     out["contact_fraction"] = float(r0.contact_fraction[0])
     out["step_per_cycle_m"] = v0 / drive.frequency_hz
+    out["step_per_cycle_m_error"] = e0 / drive.frequency_hz
     if want & set(LOAD_OUTPUTS):
         f_top = motor.mu * preload_n
         # moving forward: the no-load speed is positive by more than 2 standard errors of its
@@ -123,6 +172,7 @@ def evaluate_variant(motor: MotorParams, drive: StackDrive, preload_n: float,
         stderr = float(r0.spread_m_s[0]) / math.sqrt(r0.measure_cycles)
         if v0 <= 2.0 * stderr or f_top <= 0:
             stall, power = 0.0, 0.0
+            stall_err = power_err = 0.0
         else:
             n = int(sim.get("loads") or 6)
             loads = f_top * np.arange(1, n) / (n - 1)
@@ -130,6 +180,7 @@ def evaluate_variant(motor: MotorParams, drive: StackDrive, preload_n: float,
             sim_s += _sim_seconds(r1)
             f = np.concatenate([[0.0], loads])
             v = np.concatenate([[v0], r1.mean_velocity_m_s])
+            e = np.concatenate([[e0], _error(r1)])
             m = int(sim.get("refine_loads") or 0)
             idx = np.flatnonzero((v[:-1] > 0) & (v[1:] <= 0))
             if m > 0 and idx.size:
@@ -139,14 +190,44 @@ def evaluate_variant(motor: MotorParams, drive: StackDrive, preload_n: float,
                 sim_s += _sim_seconds(r2)
                 f = np.concatenate([f, extra])
                 v = np.concatenate([v, r2.mean_velocity_m_s])
+                e = np.concatenate([e, _error(r2)])
                 order = np.argsort(f, kind="stable")
-                f, v = f[order], v[order]
+                f, v, e = f[order], v[order], e[order]
             stall, power = stall_and_power(f, v)
+            stall_err, power_err = _stall_and_power_errors(f, v, e)
         out["stall_force_n"] = stall
+        out["stall_force_n_error"] = stall_err
         out["max_power_w"] = power
-        p_in = input_power_w(drive, capacitance_f)
-        out["efficiency"] = power / p_in if p_in > 0 else math.nan
+        out["max_power_w_error"] = power_err
+        for name, p_in in powers.items():
+            out[f"efficiency_{name}"] = power / p_in if p_in > 0 else math.nan
+            out[f"efficiency_{name}_error"] = power_err / p_in if p_in > 0 else math.nan
+        out["efficiency"] = out["efficiency_reactive"]
+        out["efficiency_error"] = out["efficiency_reactive_error"]
     return {k: out[k] for k in outputs}, sim_s
+
+
+def _error(r: S.SteadyState) -> np.ndarray:
+    """Per-trajectory error estimate (m/s) of a steady state, NaN without one."""
+    if r.error_m_s is None:
+        return np.full(r.preload_n.shape[0], math.nan)
+    return np.asarray(r.error_m_s, dtype=float)
+
+
+def _stall_and_power_errors(f: np.ndarray, v: np.ndarray, e: np.ndarray) -> tuple[float, float]:
+    """Errors of :func:`stall_and_power` from the speed errors ``e`` (m/s): the stall's is the
+    larger speed error of its bracket over the curve's slope there (N), the power's the load
+    times the speed error at the best sample (W); NaN where undefined."""
+    idx = np.flatnonzero((v[:-1] > 0) & (v[1:] <= 0))
+    stall_err = math.nan
+    if v[0] <= 0:
+        stall_err = 0.0
+    elif idx.size:
+        i = int(idx[0])
+        slope = (v[i] - v[i + 1]) / (f[i + 1] - f[i])
+        stall_err = float(max(e[i], e[i + 1]) / slope) if slope > 0 else math.nan
+    j = int(np.argmax(f * v))
+    return stall_err, float(f[j] * e[j])
 
 
 def evaluate_chunk(base_motor: Mapping[str, float], columns: Mapping[str, np.ndarray],
@@ -171,7 +252,9 @@ def evaluate_chunk(base_motor: Mapping[str, float], columns: Mapping[str, np.nda
     for i in range(n):
         values = {**fixed, **{k: float(np.asarray(c)[i]) for k, c in columns.items()}}
         motor, drive, preload, cap = variant_setup(base_motor, values)
-        one, s = evaluate_variant(motor, drive, preload, cap, outputs, sim)
+        electrical: dict[str, float] = {k: values[k] for k in ("supply_min_v", "supply_max_v", "loss_tangent")
+                      if k in values}
+        one, s = evaluate_variant(motor, drive, preload, cap, outputs, sim, electrical)
         sim_s += s
         for k, v in one.items():
             res[k][i] = v
