@@ -11,7 +11,10 @@ Measured in the same run:
    impact sub-steps against the same kernel without them (one step per coarse step, the
    accuracy before issue 11), and ``steady_state`` with its per-trajectory stationarity
    settling on the 8-preload Fig. 18 batch against a fixed 100 + 200 cycles;
-5. multi-motor batches (the fit's global search): 64 motors (k3 log-spaced 1e8..1e11 N/m, mu
+5. the error estimate of ``steady_state(..., error_tolerance=0.01)`` on the same Fig. 18 batch
+   against the plain call (goal <= 2.5x), and the reference check's run time (event-driven
+   LSODA reference, tests/test_reference_solver.py) against the kernel's step ladder;
+6. multi-motor batches (the fit's global search): 64 motors (k3 log-spaced 1e8..1e11 N/m, mu
    0.1..0.6) x 36 preloads, 80 cycles at 2.5 kHz, one ``advance_many`` call against 64
    ``advance`` calls (results identical, checked), the same with 3 preloads per motor (where a
    single-motor batch is below ``PARALLEL_MIN_BATCH`` and runs serially), the big batch at
@@ -184,8 +187,56 @@ def main(span_s: float = SPAN_S, n_loads: int = 20) -> dict[str, float]:
     print(f"Fig. 18 batch (8 preloads): stationarity settling {t_ad:.2f} s (settled after "
           f"{', '.join(str(int(c)) for c in ss8.settled_cycles)} cycles) vs fixed 100 + 200 "
           f"cycles {t_fix:.2f} s ({t_ad / t_fix:.1f}x)")
+    res.update(error_estimate_cost(paper, drive, preloads, t_ad))
+    res.update(reference_check_cost())
     res.update(multi_motor())
     return res
+
+
+def error_estimate_cost(params, drive, preloads, baseline_s: float) -> dict[str, float]:
+    """Fig. 18 batch with ``error_tolerance=0.01`` (Richardson over a step pair, settling drift,
+    refinement where needed) against the plain call timed just before (``baseline_s``)."""
+    box: dict = {}
+
+    def estimated():
+        box["ss"] = S.speed_vs_preload(params, drive, preloads, error_tolerance=0.01)
+    t_err = _best_of(estimated, 1)
+    ss = box["ss"]
+    ratio = t_err / baseline_s
+    print(f"Fig. 18 batch with error estimate (error_tolerance 0.01): {t_err:.2f} s, "
+          f"{ratio:.2f}x the plain call (goal <= 2.5x) {'OK' if ratio <= 2.5 else 'MISSED'}; "
+          f"criterion met at {int(np.sum(ss.error_met))}/{len(preloads)} preloads, steps per "
+          f"cycle {', '.join(str(int(n)) for n in ss.steps_per_cycle_each)}")
+    return {"fig18_error_estimate_s": t_err, "error_estimate_ratio": ratio}
+
+
+def reference_check_cost(cycles: int = 4) -> dict[str, float]:
+    """The reference check of tests/test_reference_solver.py at one point per regime: the
+    event-driven LSODA reference over ``cycles`` cycles against the kernel's step ladder over the
+    same window (the baseline)."""
+    from reference import hybrid_reference, kernel_window
+
+    paper, bench = load_motor("paper"), load_motor("bench")
+    d = StackDrive.symmetric()
+    t_ref = t_kernel = 0.0
+    for p, pre in ((paper, 1.0), (paper, 3.0), (paper, 8.0), (bench, 4.0)):
+        st = S.advance(p, d, S.initial_state(p, d, pre), 200 / d.frequency_hz, preload_n=pre)[0]
+        spc = S.steps_per_cycle_for(p, d)
+        spc += spc % 2
+        t0 = time.perf_counter()
+        imp = S.IMPACT_STEPS_PER_CONTACT_PERIOD
+        for k in (0.5, 1, 2):  # the ladder 2h, h, h/2 (the last where the contact switches)
+            kernel_window(p, d, st, pre, 0.0, cycles, int(spc * k), int(imp * k))
+        t1 = time.perf_counter()
+        hybrid_reference(p, d, pre, 0.0, state=st, settle_cycles=0, measure_cycles=cycles,
+                         windows=1)
+        t2 = time.perf_counter()
+        t_kernel += t1 - t0
+        t_ref += t2 - t1
+    print(f"reference check (4 points x {cycles} cycles): LSODA reference {t_ref:.2f} s, kernel "
+          f"step ladder {t_kernel:.3f} s ({t_ref / t_kernel:.0f}x); 16 points ~ {4 * t_ref:.0f} s "
+          f"(tests/test_reference_solver.py, goal < 90 s in all)")
+    return {"reference_check_s": t_ref, "reference_vs_kernel_ratio": t_ref / t_kernel}
 
 
 def multi_motor(n_motors: int = 64, n_preloads: int = 36, cycles: int = 80,

@@ -392,15 +392,17 @@ def hybrid_reference(params: MotorParams, drive: StackDrive, preload_n: float, l
 
 def kernel_window(params: MotorParams, drive: StackDrive, state: SimState, preload_n: float,
                   load_n: float, cycles: int, steps_per_cycle: int, impact_steps: int
-                  ) -> float:
-    """Mean mover velocity (m/s) of the kernel over ``cycles`` drive cycles from ``state`` (at a
-    whole cycle) at exactly ``steps_per_cycle`` steps per cycle and ``impact_steps`` steps per
-    contact period in impacts: the step pair of ``steady_state(..., error_tolerance=...)``."""
+                  ) -> tuple[float, float]:
+    """``(mean mover velocity m/s, contact fraction)`` of the kernel over ``cycles`` drive cycles
+    from ``state`` (at a whole cycle) at exactly ``steps_per_cycle`` steps per cycle and
+    ``impact_steps`` steps per contact period in impacts: one step of the ladder of
+    ``steady_state(..., error_tolerance=...)``."""
     from labrig.physics import simulate as S
 
     arrays = state.arrays() + [state.timer()]
     x0 = float(arrays[5][0])
     period = 1.0 / drive.frequency_hz
-    S._run(params, drive, arrays, 0.0, cycles * steps_per_cycle, period / steps_per_cycle,
-           np.array([preload_n]), np.array([load_n]), 0, impact_steps)
-    return (float(arrays[5][0]) - x0) / (cycles * period)
+    n = cycles * steps_per_cycle
+    _, _, acc_n = S._run(params, drive, arrays, 0.0, n, period / steps_per_cycle,
+                         np.array([preload_n]), np.array([load_n]), 0, impact_steps)
+    return (float(arrays[5][0]) - x0) / (cycles * period), float(acc_n[0]) / n

@@ -3,7 +3,7 @@
 events at every contact change and exact stick/slip (no regularisation). At 16 fixed points
 (full contact, hammering, smooth contact loss, near-zero speed, loads, ``paper``, ``bench``,
 ``table1`` and off-preset motors) the kernel's velocity over a window of cycles lies within its
-own error estimate (Richardson over its step pair, ``simulate.STEP_ERROR_SAFETY``) plus the
+own error estimate (Richardson over its step ladder, ``simulate.STEP_ERROR_SAFETY``) plus the
 reference's tolerance; at full-contact points with a short mover time constant the steady state
 of ``steady_state(..., error_tolerance=...)`` lies within its stated ``error_m_s``."""
 
@@ -44,9 +44,7 @@ POINTS = [  # (motor, drive, preload N, load N)
     pytest.param(PAPER, DRIVE, 9.5, 0.0, id="paper-9.5N-slow"),
     pytest.param(PAPER, DRIVE, 11.0, 0.0, id="paper-11N-near-zero"),
     pytest.param(PAPER, StackDrive.symmetric(765.0), 11.0, 0.0, id="paper-765Hz-11N-mode"),
-    pytest.param(BENCH, DRIVE, 2.5, 0.0, id="bench-2.5N-smooth-loss", marks=pytest.mark.xfail(
-        strict=True, reason="known limit (docs/physics-numerics.md): at smooth contact loss under "
-        "rail friction the step pair sees 0.01 % where the kernel is off by 0.05 %")),
+    pytest.param(BENCH, DRIVE, 2.5, 0.0, id="bench-2.5N-smooth-loss"),
     pytest.param(BENCH, DRIVE, 4.0, 0.0, id="bench-4N-smooth-loss"),
     pytest.param(BENCH, DRIVE, 4.0, 0.2, id="bench-4N-load-0.2N"),
     pytest.param(BENCH, DRIVE, 8.0, 0.0, id="bench-8N-full"),
@@ -71,16 +69,23 @@ def _step_pair(params, drive) -> tuple[int, int]:
 
 @pytest.mark.parametrize("params, drive, preload, load", POINTS)
 def test_kernel_window_within_its_error_estimate(params, drive, preload, load):
+    """The step ladder of ``steady_state(..., error_tolerance=...)``: ``2 h`` and ``h``, and
+    ``h / 2`` where the contact switches; the estimate of the finest value is
+    ``STEP_ERROR_SAFETY`` x the larger of the last difference and the one before / 2."""
     st = _start(params, drive, preload, load, START_CYCLES)
     spc, imp = _step_pair(params, drive)
-    v_h = kernel_window(params, drive, st, preload, load, WINDOW_CYCLES, spc, imp)
-    v_2h = kernel_window(params, drive, st, preload, load, WINDOW_CYCLES, spc // 2, imp // 2)
-    estimate = S.STEP_ERROR_SAFETY * abs(v_h - v_2h)
+    v_2h, _ = kernel_window(params, drive, st, preload, load, WINDOW_CYCLES, spc // 2, imp // 2)
+    v_h, contact = kernel_window(params, drive, st, preload, load, WINDOW_CYCLES, spc, imp)
+    v, diff = v_h, abs(v_h - v_2h)
+    if 0.0 < contact < 1.0:
+        v, _ = kernel_window(params, drive, st, preload, load, WINDOW_CYCLES, 2 * spc, 2 * imp)
+        diff = max(abs(v - v_h), diff / 2)
+    estimate = S.STEP_ERROR_SAFETY * diff
     ref = hybrid_reference(params, drive, preload, load, state=st, settle_cycles=0,
                            measure_cycles=WINDOW_CYCLES, windows=1)
     tip = drive.omega_rad_s * tip_motion(params, drive).lateral_amplitude_m
-    assert abs(v_h - ref.mean_velocity_m_s) <= estimate + REFERENCE_TOLERANCE * tip, (
-        v_h, v_2h, ref.mean_velocity_m_s)
+    assert abs(v - ref.mean_velocity_m_s) <= estimate + REFERENCE_TOLERANCE * tip, (
+        v_2h, v_h, v, ref.mean_velocity_m_s)
 
 
 STEADY = [  # full contact, mover time constant a few cycles: the reference settles itself

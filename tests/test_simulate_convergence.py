@@ -95,3 +95,26 @@ def test_stationarity_test_on_synthetic_window_means():
     # noise-dominated differences pass, a trend of the same size without noise does not
     assert S.is_stationary(np.array([1.0, 1.01, 0.995]), np.full(3, 0.01), tol)
     assert not S.is_stationary(np.array([1.0, 1.01, 1.02]), np.zeros(3), tol)
+
+
+@pytest.mark.parametrize("params, preload", [(PAPER, 4.0), (PAPER, 8.0), (BENCH, 8.0)],
+                         ids=["paper-4N", "paper-8N", "bench-8N"])
+def test_observed_order_is_one(params, preload):
+    """Three runs at h, h/2, h/4 from the same settled state (issue 22): the mean velocity
+    converges at order p = log2(|v(h) - v(h/2)| / |v(h/2) - v(h/4)|) close to 1, the order
+    ``simulate.OBSERVED_ORDER`` the error estimate's Richardson step assumes."""
+    spc = S.steps_per_cycle_for(params, DRIVE)
+    spc += spc % 2
+    first = S._steady_run(params, DRIVE, np.array([preload]), np.array([0.0]), spc // 2,
+                          S.IMPACT_STEPS_PER_CONTACT_PERIOD // 2, settle=None, measure=200,
+                          window=S.WINDOW_CYCLES, tolerance=S.SETTLE_TOLERANCE,
+                          cap=S.SETTLE_MAX_CYCLES)
+    v = [float(first.mean[0])]
+    for k in (1, 2):
+        r = S._steady_run(params, DRIVE, np.array([preload]), np.array([0.0]), spc * 2 ** (k - 1),
+                          S.IMPACT_STEPS_PER_CONTACT_PERIOD * 2 ** (k - 1), settle=300,
+                          measure=200, window=S.WINDOW_CYCLES, tolerance=S.SETTLE_TOLERANCE,
+                          cap=S.SETTLE_MAX_CYCLES, start=first.final)
+        v.append(float(r.mean[0]))
+    p = math.log2(abs(v[0] - v[1]) / abs(v[1] - v[2]))
+    assert abs(p - S.OBSERVED_ORDER) < 0.35, (v, p)

@@ -46,8 +46,9 @@ The stick trial is the force that makes the contact point's velocity
 ``v_tip' - c_x (F_t' - F_t) / dt`` equal the mover's new velocity; the slip formula solves ``F_t' = s mu F_c' + eps_c slip'`` with the
 same implicit velocities (with ``c_x = 0`` a stick step gives ``v_m' = v_tip'`` exactly, so the
 mover follows the tip's displacement exactly). Using the step-mean tip velocity rather than the
-end-of-step one cut the time-step error of a compliant contact at 600 steps per cycle from
-0.6-3 % to <= 0.15 % (full contact, 4-8 N). Rail friction is applied after the stick test (a
+end-of-step one cut the change on halving the step of a compliant contact at 600 steps per
+cycle from 0.6-3 % to <= 0.15 % (full contact, 4-8 N; the error itself is about twice that
+change, the scheme being first order). Rail friction is applied after the stick test (a
 stick step with rail friction is then not exact).
 
 Step size: ``dt <= min(1 / (steps_per_cycle f), s / w_max, s m_i / c_ii)`` with ``w_max`` the
@@ -128,10 +129,13 @@ STEP_FACTOR = 0.3
 ERROR_FLOOR_TIP_SPEED = 1e-3
 #: default number of step halvings :func:`steady_state` may add to meet ``error_tolerance``
 MAX_REFINEMENTS = 2
+#: number of times :func:`steady_state` may double the measurement to meet ``error_tolerance``
+#: where the standard error fails it
+MAX_MEASURE_EXTENSIONS = 2
 #: observed order of the scheme in the mean velocity (docs/physics-numerics.md); Richardson's
 #: error of the finer of two runs at ``h`` and ``2 h`` is ``|v(h) - v(2 h)| / (2^p - 1)``
 OBSERVED_ORDER = 1.0
-#: factor on Richardson's step error (the observed order scatters, 0.8-1.2, between points:
+#: factor on Richardson's step error (the observed order scatters, 0.8-1.3, between points:
 #: docs/physics-numerics.md)
 STEP_ERROR_SAFETY = 1.5
 
@@ -232,7 +236,8 @@ class SteadyState:
     ``settle_error_m_s`` (drift still to come), ``error_m_s`` (their sum + 2 standard errors),
     ``error_allowed_m_s`` (the criterion), ``error_met`` (bool), ``extrapolated_velocity_m_s``
     (Richardson's extrapolation, no error bar of its own), ``steps_per_cycle_each`` (int; the
-    scalar ``steps_per_cycle`` is then the largest, ``time_step_s`` the last run's).
+    scalar ``steps_per_cycle`` is then the largest, ``time_step_s`` the last run's),
+    ``measure_cycles_each`` (int: a measurement doubled where the standard error failed).
     """
 
     preload_n: np.ndarray
@@ -257,6 +262,7 @@ class SteadyState:
     error_met: np.ndarray | None = None
     extrapolated_velocity_m_s: np.ndarray | None = None
     steps_per_cycle_each: np.ndarray | None = None
+    measure_cycles_each: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -770,7 +776,9 @@ def steady_state(params: MotorParams, drive: StackDrive, preload_n, load_n=0.0, 
     Richardson extrapolation at the scheme's observed order 1 (``step_error_m_s`` = |v(h) -
     v(2h)| times ``STEP_ERROR_SAFETY``, docs/physics-numerics.md); the step is halved (up to ``max_refinements`` times, per
     trajectory) until ``error_m_s <= max(error_tolerance |v|, error_floor w x_P)``
-    (``error_floor`` in units of the peak tip speed ``w x_P``). ``error_m_s`` = step error +
+    (``error_floor`` in units of the peak tip speed ``w x_P``); where twice the standard error
+    fails it instead, the measurement is doubled (up to ``MAX_MEASURE_EXTENSIONS`` times).
+    ``error_m_s`` = step error +
     settling error (the drift still to come, from the stationarity test) + twice the standard
     error; ``error_met`` says where the criterion holds."""
     measure = int(measure_cycles)
@@ -885,8 +893,9 @@ def _steady_with_error(params: MotorParams, drive: StackDrive, pre: np.ndarray, 
     """:func:`steady_state` with ``error_tolerance``: a run at ``h`` (at most the default step,
     an even number of steps per cycle) settled from :func:`initial_state`, one at ``2 h``
     settled again from its final state (settling once is what costs: the attractors differ by
-    the step error only), then per trajectory while the criterion fails and the step error
-    dominates it, ``h / 2`` from the last final state, at most ``refinements`` times."""
+    the step error only), then per trajectory, once where the contact switches and while the
+    criterion fails and the step error dominates it, ``h / 2`` from the last final state, at
+    most ``refinements`` times."""
     batch = pre.shape[0]
     tip_speed = drive.omega_rad_s * tip_motion(params, drive).lateral_amplitude_m
     spc_f = steps_per_cycle_for(params, drive, steps_per_cycle, step_factor=sf)
@@ -910,35 +919,71 @@ def _steady_with_error(params: MotorParams, drive: StackDrive, pre: np.ndarray, 
     settled_cycles = res.settled_cycles + coarse.settled_cycles
     spc_each = np.full(batch, spc_f, dtype=np.int64)
     factor = 1.0 / (2.0 ** OBSERVED_ORDER - 1.0)
-    level = 1
+    # contact switching (0 < contact fraction < 1): the first pair can be pre-asymptotic (its
+    # difference small by chance, e.g. bench at 2.5 N), so those get a third step, and the
+    # estimate is the larger of the last pair's difference and the previous one's / 2^p
+    prev_diff = np.zeros(batch)
+    forced = (res.contact > 0.0) & (res.contact < 1.0) if refinements > 0 else \
+        np.zeros(batch, dtype=bool)
+    passes = 0
     while True:
-        step_err = STEP_ERROR_SAFETY * factor * np.abs(res.mean - v_coarse)
+        diff = np.maximum(np.abs(res.mean - v_coarse), prev_diff / 2.0 ** OBSERVED_ORDER)
+        step_err = STEP_ERROR_SAFETY * factor * diff
         settle_err = res.drift
         err = step_err + settle_err + 2.0 * res.se
         allowed = np.maximum(rel * np.abs(res.mean), floor * tip_speed)
         met = err <= allowed
-        todo = np.flatnonzero(~met & (step_err > 0.5 * allowed))
-        if level > refinements or todo.size == 0:
+        levels = np.round(np.log2(spc_each / spc_f)).astype(np.int64)
+        todo = np.flatnonzero(((~met & (step_err > 0.5 * allowed)) | forced)
+                              & (levels < refinements))
+        forced[:] = False
+        passes += 1
+        if todo.size == 0 or passes > refinements:
             break
-        level += 1
-        spc_next = int(spc_each[todo].max()) * 2
-        nxt = run(pre[todo], lo[todo], spc_next, impact(level),
-                  start=rescaled([a[todo] for a in res.final], 2.0))
-        v_coarse[todo] = res.mean[todo]
-        settled_cycles[todo] += nxt.settled_cycles
-        for f in dataclasses.fields(_Run):
-            if f.name == "final":
-                for a, b in zip(res.final, nxt.final):
-                    a[todo] = b
-            elif f.name != "dt":
-                getattr(res, f.name)[todo] = getattr(nxt, f.name)
-        spc_each[todo] = spc_next
+        for spc in np.unique(spc_each[todo]):
+            g = todo[spc_each[todo] == spc]
+            spc_next = int(spc) * 2
+            nxt = run(pre[g], lo[g], spc_next, impact(2 + int(round(math.log2(spc / spc_f)))),
+                      start=rescaled([a[g] for a in res.final], 2.0))
+            prev_diff[g] = np.abs(res.mean[g] - v_coarse[g])
+            v_coarse[g] = res.mean[g]
+            settled_cycles[g] += nxt.settled_cycles
+            for f in dataclasses.fields(_Run):
+                if f.name == "final":
+                    for a, b in zip(res.final, nxt.final):
+                        a[g] = b
+                elif f.name != "dt":
+                    getattr(res, f.name)[g] = getattr(nxt, f.name)
+            spc_each[g] = spc_next
+    # where the standard error is what fails (a mover rocking near zero speed), measure longer
+    # from the final state at the same step: twice, then four times the cycles
+    measure_each = np.full(batch, measure, dtype=np.int64)
+    for ext in range(1, MAX_MEASURE_EXTENSIONS + 1):
+        noisy = np.flatnonzero(~met & (2.0 * res.se > 0.5 * allowed))
+        if noisy.size == 0:
+            break
+        for spc in np.unique(spc_each[noisy]):
+            g = noisy[spc_each[noisy] == spc]
+            lev = 1 + int(round(math.log2(int(spc) / spc_f)))
+            nxt = run(pre[g], lo[g], int(spc), impact(lev), start=[a[g] for a in res.final],
+                      settle=0, measure=measure * 2 ** ext)
+            for name in ("mean", "spread", "fc", "contact", "window", "se"):
+                getattr(res, name)[g] = getattr(nxt, name)
+            for a, b in zip(res.final, nxt.final):
+                a[g] = b
+            measure_each[g] = measure * 2 ** ext
+        diff = np.maximum(np.abs(res.mean - v_coarse), prev_diff / 2.0 ** OBSERVED_ORDER)
+        step_err = STEP_ERROR_SAFETY * factor * diff
+        err = step_err + settle_err + 2.0 * res.se
+        allowed = np.maximum(rel * np.abs(res.mean), floor * tip_speed)
+        met = err <= allowed
     res.settled_cycles = settled_cycles
     extrapolated = res.mean + factor * (res.mean - v_coarse)
     return _result(res, pre, lo, measure, int(spc_each.max()) if batch else spc_f, drive,
                    step_error_m_s=step_err, settle_error_m_s=settle_err, error_m_s=err,
                    error_met=met, extrapolated_velocity_m_s=extrapolated,
-                   steps_per_cycle_each=spc_each, error_allowed_m_s=allowed)
+                   steps_per_cycle_each=spc_each, error_allowed_m_s=allowed,
+                   measure_cycles_each=measure_each)
 
 
 def _settle_each(params: MotorParams, drive: StackDrive, arrays: list[np.ndarray],

@@ -22,6 +22,11 @@ the average over the cycle (Eqs. 14-15) is the thrust ``F_e(v)``. Derivation of 
     ``v < -W``), ``F_e = +mu N_bar + V_c`` -- the notes' formula does not hold there;
   - ``v > W``: ``F_e = -mu N_bar + V_c``.
 
+Domain: the cycle average is a predictor of the time domain only for a heavy mover, a rigid
+tangential contact and a drive away from the longitudinal modes
+(:func:`labrig.physics.closed_form_domain.closed_form_domain`, docs/physics-numerics.md); the
+default ``paper`` motor's compliant contact is outside it.
+
 The law is not odd in ``v`` (the normal force is largest while the tip moves forward), so
 negative velocities use the branches above, not a mirror image. A negative ``dF`` means a
 contact force in antiphase with the tip velocity (reverse drive); substituting
