@@ -4,8 +4,9 @@ events at every contact change and exact stick/slip (no regularisation). At 16 f
 (full contact, hammering, smooth contact loss, near-zero speed, loads, ``paper``, ``bench``,
 ``table1`` and off-preset motors) the kernel's velocity over a window of cycles lies within its
 own error estimate (Richardson over its step ladder, ``simulate.STEP_ERROR_SAFETY``) plus the
-reference's tolerance; at full-contact points with a short mover time constant the steady state
-of ``steady_state(..., error_tolerance=...)`` lies within its stated ``error_m_s``."""
+reference's tolerance; at five points with a short mover time constant (full contact, contact
+loss, smooth contact loss) the steady state of ``steady_state(..., error_tolerance=...)`` lies
+within its stated ``error_m_s``."""
 
 from __future__ import annotations
 
@@ -88,18 +89,22 @@ def test_kernel_window_within_its_error_estimate(params, drive, preload, load):
         v_2h, v_h, v, ref.mean_velocity_m_s)
 
 
-STEADY = [  # full contact, mover time constant a few cycles: the reference settles itself
-    pytest.param(PAPER, DRIVE, 4.0, 0.3, id="paper-4N-load-0.3N"),
-    pytest.param(PAPER, DRIVE, 8.0, 0.0, id="paper-8N"),
-    pytest.param(BENCH, DRIVE, 8.0, 0.0, id="bench-8N"),
+STEADY = [  # (motor, drive, preload, load, reference settling cycles: ~3 mover time constants)
+    pytest.param(PAPER, DRIVE, 4.0, 0.3, 20, id="paper-4N-load-0.3N"),
+    pytest.param(PAPER, DRIVE, 8.0, 0.0, 20, id="paper-8N"),
+    pytest.param(BENCH, DRIVE, 8.0, 0.0, 20, id="bench-8N"),
+    pytest.param(PAPER, DRIVE, 3.0, 0.0, 40, id="paper-3N-contact-loss"),
+    pytest.param(BENCH, DRIVE, 4.0, 0.0, 30, id="bench-4N-smooth-loss"),
 ]
 
 
-@pytest.mark.parametrize("params, drive, preload, load", STEADY)
-def test_steady_state_within_its_stated_error(params, drive, preload, load):
+@pytest.mark.parametrize("params, drive, preload, load, ref_settle", STEADY)
+def test_steady_state_within_its_stated_error(params, drive, preload, load, ref_settle):
+    """The reference starts from the kernel's settled state and settles on its own for about
+    three mover time constants (measured: 5-13 cycles at these points) before measuring."""
     ss = S.steady_state(params, drive, preload, load, error_tolerance=0.01)
     st = _start(params, drive, preload, load, int(ss.settled_cycles[0]))
-    ref = hybrid_reference(params, drive, preload, load, state=st, settle_cycles=20,
+    ref = hybrid_reference(params, drive, preload, load, state=st, settle_cycles=ref_settle,
                            measure_cycles=5, windows=1)
     tip = drive.omega_rad_s * tip_motion(params, drive).lateral_amplitude_m
     v = float(ss.mean_velocity_m_s[0])
