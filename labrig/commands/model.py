@@ -116,9 +116,12 @@ def format_summary(s: dict[str, Any]) -> str:
             lines.append(f"  {f0:10.1f}   {v:12.4f}   {e:11.4f}{' ' if ok else '*'}   "
                          f"{sp:13.4f}   {c:10.2f}")
         if "stall_force_n" in td:
+            ve, fe = td.get("no_load_speed_error_mm_s"), td.get("stall_force_error_n")
             lines.append(f"time domain at {s['preload_n']:g} N: no-load speed "
-                         f"{td['no_load_speed_mm_s']:.3f} mm/s, stall force "
-                         f"{td['stall_force_n']:.4f} N")
+                         f"{td['no_load_speed_mm_s']:.3f}"
+                         + (f" +- {ve:.4f}" if ve is not None else "") + " mm/s, stall force "
+                         f"{td['stall_force_n']:.4f}"
+                         + (f" +- {fe:.4f}" if fe is not None else "") + " N")
     else:
         lines.append(f"time-domain: unavailable ({td['reason']})")
     t = s.get("targets")

@@ -28,7 +28,7 @@ from labrig.physics.targets import targets_from_curves
 from labrig.physics.thrust import mean_normal_force_n, operating_point
 
 __all__ = ["PRELOADS_N", "CurveTable", "model_summary", "model_curves", "time_domain_stall",
-           "closed_form_agreement", "ERROR_TOLERANCE"]
+           "closed_form_agreement", "ERROR_TOLERANCE", "time_domain_stall_with_error"]
 
 #: preloads (N) of the time-domain speed-vs-preload table
 PRELOADS_N: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0)
@@ -49,6 +49,25 @@ def time_domain_stall(params: MotorParams, drive: StackDrive, preload_n: float,
         return float(v[0]), math.nan
     i = int(cross[0])
     return float(v[0]), float(loads_n[i] + (loads_n[i + 1] - loads_n[i]) * v[i] / (v[i] - v[i + 1]))
+
+
+def time_domain_stall_with_error(params: MotorParams, drive: StackDrive, preload_n: float,
+                                 loads_n: np.ndarray, error_tolerance: float = ERROR_TOLERANCE
+                                 ) -> tuple[float, float, float, float]:
+    """:func:`time_domain_stall` with ``steady_state(..., error_tolerance=...)``: ``(no-load
+    speed m/s, its error m/s, stall force N, its error N)``; the stall's error is the larger
+    speed error of its bracket over the curve's slope there (NaN with the stall)."""
+    ss = simulate.thrust_velocity_curve(params, drive, preload_n, loads_n,
+                                        error_tolerance=error_tolerance)
+    v = np.asarray(ss.mean_velocity_m_s)
+    e = np.asarray(ss.error_m_s)
+    cross = np.flatnonzero((v[:-1] > 0) & (v[1:] <= 0))
+    if not cross.size:
+        return float(v[0]), float(e[0]), math.nan, math.nan
+    i = int(cross[0])
+    slope = (v[i] - v[i + 1]) / (loads_n[i + 1] - loads_n[i])
+    stall = float(loads_n[i] + (loads_n[i + 1] - loads_n[i]) * v[i] / (v[i] - v[i + 1]))
+    return float(v[0]), float(e[0]), stall, float(max(e[i], e[i + 1]) / slope)
 
 
 def model_summary(params: MotorParams, drive: StackDrive, preload_n: float = 4.0, *,
@@ -104,11 +123,13 @@ def model_summary(params: MotorParams, drive: StackDrive, preload_n: float = 4.0
     if ss.error_met is not None:
         out["time_domain"]["error_met"] = [bool(x) for x in ss.error_met]
     out["closed_form"]["agreement"] = closed_form_agreement(params, drive, preload_n, ss)
-    v0, stall = time_domain_stall(params, drive, preload_n,
-                                  np.linspace(0.0, 2.0 * op.stall_force_n(), 41))
+    v0, v0_err, stall, stall_err = time_domain_stall_with_error(
+        params, drive, preload_n, np.linspace(0.0, 2.0 * op.stall_force_n(), 41))
     if math.isfinite(stall):
         out["time_domain"]["no_load_speed_mm_s"] = v0 * 1e3
+        out["time_domain"]["no_load_speed_error_mm_s"] = v0_err * 1e3
         out["time_domain"]["stall_force_n"] = stall
+        out["time_domain"]["stall_force_error_n"] = stall_err
     stall_4n = stall
     if preload_n != 4.0:  # the targets' stall is the one at 4 N
         stall_4n = time_domain_stall(params, drive, 4.0, np.linspace(0.0, 1.2, 25))[1]
