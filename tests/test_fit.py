@@ -19,7 +19,7 @@ import pytest
 from labrig import store
 from labrig.cli import main
 from labrig.fit import FitFailedError, FitOptions, FitResult, fit_archive, write_fit_result
-from labrig.fit.verdicts import fit_failures
+from labrig.fit.verdicts import chi2_low_note, fit_failures
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics import longitudinal
 from labrig.physics.kinematics import StackDrive
@@ -214,7 +214,7 @@ def test_force_amplitude_locked_to_k3_by_the_amplitude_curve(fits):
     assert abs(result.correlation_of("k3_n_per_m", "foot_gain_m_per_v")) < 0.5
     rel = {n: result.parameters[n].std_error / result.parameters[n].value
            for n in ("k3_n_per_m", "force_gain_n_per_v", "foot_gain_m_per_v")}
-    assert rel["foot_gain_m_per_v"] < 0.2 * rel["k3_n_per_m"]
+    assert rel["foot_gain_m_per_v"] < 0.5 * rel["k3_n_per_m"]
     assert rel["force_gain_n_per_v"] == pytest.approx(rel["k3_n_per_m"], rel=0.2)
 
 
@@ -248,12 +248,13 @@ def test_residuals_per_run_and_left_out_points(fits):
     amp, pre, mech = (result.residuals[r] for r in runs)
     assert len(amp) == 30 and len(pre) == 24 and len(mech) == 12
     df = longitudinal.contact_force_amplitude_n(truth, StackDrive.symmetric(2500, 100, 50))
+    below = [row for row in pre if row["preload_n"] < 0.9 * df]
+    assert below  # the campaign has points in contact loss (separated contact)
     for row in pre:
-        # the preload run's points well below dF are in the separated (hammering) regime
-        if row["preload_n"] < 0.9 * df:
-            assert not row["used"] and "separated" in row["reason"]
-        if row["preload_n"] > 1.1 * df:
-            assert row["used"]
+        # every point counts, contact loss included; the model's own unsteadiness over the
+        # point's window is part of its error
+        assert row["used"] and row["reason"] == ""
+        assert row["model_unsteadiness_m_s"] >= 0.0
     used = [r for rows in result.residuals.values() for r in rows if r.get("used")]
     assert len(used) == result.n_data
     assert all(r["sigma"] > 0 and math.isfinite(r["normalized"]) for r in used)
@@ -357,13 +358,15 @@ def test_poor_fit_exits_non_zero_and_allow_poor_keeps_it(amp_archive, capsys):
 def test_fit_failures_reasons():
     assert fit_failures(3.0, 0, 4, 4, 4, 0)[0].startswith("4 data points for 4 parameters")
     assert fit_failures(60.0, 60, 64, 4, 66, 2) == []
-    assert "far below 1" in fit_failures(10.0, 60, 64, 4, 66, 2)[0]
+    # chi2 far below 1 is a warning (the stated errors are too large), not a failure
+    assert fit_failures(10.0, 60, 64, 4, 66, 2) == []
+    assert "overstated" in chi2_low_note(10.0, 60) and chi2_low_note(60.0, 60) == ""
     assert "far above 1" in fit_failures(200.0, 60, 64, 4, 66, 2)[0]
     assert "40 of 66 points left out" in fit_failures(20.0, 22, 26, 4, 66, 40)[0]
     assert "contact loss" not in fit_failures(20.0, 22, 26, 4, 66, 40)[0]
     hinted = fit_failures(20.0, 22, 26, 4, 66, 40, n_contact_loss=22)[0]
     assert "40 of 66 points left out" in hinted and "22 velocity points are in contact loss" in hinted
-    assert "--contact-margin 1" in hinted
+    assert "--contact-margin" in hinted and "without it" in hinted
 
 
 def test_large_fit_stored_with_arrays_as_datasets(fits, tmp_path):

@@ -14,6 +14,7 @@ import sys
 import numpy as np
 import pytest
 
+from labrig import store
 from labrig.fit import FitOptions, fit_archive
 from labrig.fit.data import load_fit_data
 from labrig.fit.engine import fit_data
@@ -113,7 +114,8 @@ def test_the_ladder_adds_no_term_the_bench_lacks(tmp_path):
 def test_errors_larger_than_the_scatter_warn_and_do_not_fail(tmp_path):
     path = tmp_path / "overstated.h5"
     write_synthetic_campaign(path, PAPER.replace(k3_n_per_m=1.5e9), SPEC, seed=6)
-    data = load_fit_data(str(path), motor="paper")
+    with store.open(path) as archive:
+        data = load_fit_data(archive, motor="paper")
     big = dataclasses.replace(
         data, velocity=data.velocity.assign(sigma_m_s=4.0 * data.velocity["sigma_m_s"]),
         amplitude=data.amplitude.assign(sigma_m=4.0 * data.amplitude["sigma_m"]))

@@ -78,9 +78,9 @@ def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
                        f"above 1 (two-sided p = {2 * p_hi:.2g} < {POOR_FIT_P:g}): "
                        "the model does not describe the data within their errors")
     if n_points and n_left_out > MAX_LEFT_OUT_FRACTION * n_points:
-        hint = (f"; {n_contact_loss} velocity points are in contact loss (labrig fit "
-                "--contact-margin 1, FitOptions(contact_margin=1.0), uses them where the "
-                "contact loss is smooth)" if n_contact_loss else "")
+        hint = (f"; {n_contact_loss} velocity points are in contact loss, left out by "
+                "--contact-margin (FitOptions.contact_margin): without it the fit uses them"
+                if n_contact_loss else "")
         out.append(f"{n_left_out} of {n_points} points left out (more than "
                    f"{100 * MAX_LEFT_OUT_FRACTION:g} %){hint}")
     return out
