@@ -103,7 +103,7 @@ def run(protocol: Any, bench: Any, *, out: PathLike | None = None, progress: boo
     path.parent.mkdir(parents=True, exist_ok=True)
     from labrig.live import live_view
 
-    with store.open(path, "a") as archive, live_view(live) as view:
+    with store.locked(path) as archive, live_view(live) as view:  # lock before the bench
         engine = RunEngine(bench, archive, observers=list(observers), progress=progress)
         if view is not None:
             engine.subscribe(view.observer)

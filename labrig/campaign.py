@@ -96,13 +96,20 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
     protocols = [cls.from_values(overrides.get(cls.name)) for cls in classes]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    store.check_writable(out)  # before any instrument is touched
-    bench = connect(bench_file, sim=sim, seed=seed)
+    store.check_writable(out)
+    lock = store.locked(out)
+    archive = lock.__enter__()  # the archive's lock before any instrument is touched
+    try:
+        bench = connect(bench_file, sim=sim, seed=seed)
+    except BaseException:
+        lock.__exit__(None, None, None)
+        raise
     try:
         for proto in protocols:  # every drive level against the bench's limits, nothing written
             proto.check_bench(bench)
     except BaseException:
         bench.close()
+        lock.__exit__(None, None, None)
         raise
     wall: dict[str, float] = {"connect": time.monotonic() - t_start}
     planned = {p.name: protocol_total(p) or 1 for p in protocols}
@@ -114,16 +121,18 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
         observers.append(obs)
     results: list[RunResult] = []
     try:
-        with store.open(out, "a") as archive:
-            engine = RunEngine(bench, archive, observers=observers, progress=False)
-            for proto in protocols:
-                t = time.monotonic()
-                results.append(engine.run(proto))
-                wall[proto.name] = time.monotonic() - t
-                if results[-1].status != "complete":
-                    break
+        engine = RunEngine(bench, archive, observers=observers, progress=False)
+        for proto in protocols:
+            t = time.monotonic()
+            results.append(engine.run(proto))
+            wall[proto.name] = time.monotonic() - t
+            if results[-1].status != "complete":
+                break
     finally:
-        bench.close()
+        try:
+            bench.close()
+        finally:
+            lock.__exit__(None, None, None)
     result = CampaignResult(out, results, wall_s=wall)
     if fit and all(r.status == "complete" for r in results):
         t = time.monotonic()

@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "labrig.commands.bench",
     "labrig.commands.campaign",
     "labrig.commands.store",
+    "labrig.commands.check",
     "labrig.commands.report",
     "labrig.commands.fit",
     "labrig.commands.imports",
@@ -73,42 +74,49 @@ def _terminate(signum: int, frame: object) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``labrig`` command ``argv``; returns the exit status (0 ok, 2 an expected error,
-    130 Ctrl-C, 143 SIGTERM). An error is one ``labrig: error: ...`` line on stderr; ``--debug``
-    adds the traceback."""
+    130 Ctrl-C, 143 SIGTERM) at any moment, start-up (building the parser) included. An error
+    is one ``labrig: error: ...`` line on stderr; ``--debug`` adds the traceback."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    state = {"debug": "--debug" in words, "safe": ""}
     try:
-        signal.signal(signal.SIGTERM, _terminate)
-    except ValueError:  # not the main thread (e.g. called from a test's worker thread)
-        pass
+        try:
+            signal.signal(signal.SIGTERM, _terminate)
+        except ValueError:  # not the main thread (e.g. called from a test's worker thread)
+            pass
+        return _main(argv, state)
+    except KeyboardInterrupt:
+        if state["debug"]:
+            traceback.print_exc()
+        print(f"labrig: interrupted (Ctrl-C){state['safe']}", file=sys.stderr)
+        return errors.EXIT_SIGINT
+    except Terminated:
+        if state["debug"]:
+            traceback.print_exc()
+        print(f"labrig: terminated (SIGTERM){state['safe']}", file=sys.stderr)
+        return errors.EXIT_SIGTERM
+    except Exception as exc:  # noqa: BLE001 - the one error path of the command line
+        if state["debug"]:
+            traceback.print_exc()
+        message = errors.describe(exc)
+        if message is None:
+            print(f"labrig: error: unexpected {errors.summary_of(exc)}"
+                  + ("" if state["debug"] else " (run with --debug for the traceback)"),
+                  file=sys.stderr)
+            return 1
+        print(f"labrig: error: {message}", file=sys.stderr)
+        return errors.EXIT_ERROR
+
+
+def _main(argv: list[str] | None, state: dict) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    debug = bool(getattr(args, "debug", False))
+    state["debug"] = bool(getattr(args, "debug", False))
     # commands that drive instruments went to the safe state; a sweep or a file command has none
-    safe = "; every output is off" if args.command in ("run", "campaign", "bench") else ""
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        if debug:
-            traceback.print_exc()
-        print(f"labrig: interrupted (Ctrl-C){safe}", file=sys.stderr)
-        return errors.EXIT_SIGINT
-    except Terminated:
-        if debug:
-            traceback.print_exc()
-        print(f"labrig: terminated (SIGTERM){safe}", file=sys.stderr)
-        return errors.EXIT_SIGTERM
-    except Exception as exc:  # noqa: BLE001 - the one error path of the command line
-        if debug:
-            traceback.print_exc()
-        message = errors.describe(exc)
-        if message is None:
-            print(f"labrig: error: unexpected {errors.summary_of(exc)}"
-                  + ("" if debug else " (run with --debug for the traceback)"), file=sys.stderr)
-            return 1
-        print(f"labrig: error: {message}", file=sys.stderr)
-        return errors.EXIT_ERROR
+    state["safe"] = "; every output is off" if args.command in ("run", "campaign", "bench") else ""
+    return int(args.func(args) or 0)
 
 
 if __name__ == "__main__":

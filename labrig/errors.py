@@ -50,6 +50,16 @@ class ArchiveMissing(LabrigError, FileNotFoundError):
     """No file at the path an archive was to be read from."""
 
 
+class ArchiveDamaged(ArchiveError):
+    """Part of an archive cannot be what the layout says (a missing or mistyped attribute or
+    dataset, points that fail their checksum); the message names the file and HDF5 path."""
+
+    def __init__(self, file: str, h5path: str, detail: str):
+        self.file, self.h5path, self.detail = file, h5path, detail
+        super().__init__(f"{file}: damaged archive at {h5path}: {detail} (`labrig check {file}` "
+                         f"lists the damage; --repair moves it to lost+found)")
+
+
 def _os_message(exc: OSError) -> str:
     name = exc.filename if exc.filename is not None else ""
     reason = exc.strerror or str(exc)
@@ -68,12 +78,17 @@ def describe(exc: BaseException) -> str | None:
 
     if isinstance(exc, (LabrigError, ValueError, ConnectionError, InstrumentError,
                         TransportError)):
-        return str(exc) or type(exc).__name__
+        return one_line(str(exc)) or type(exc).__name__
     if isinstance(exc, KeyError):
         return None
     if isinstance(exc, OSError):
-        return _os_message(exc)
+        return one_line(_os_message(exc))
     return None
+
+
+def one_line(text: str) -> str:
+    """``text`` (e.g. a multi-line HDF5 error) as one line."""
+    return " ".join(part.strip() for part in text.splitlines() if part.strip())
 
 
 def run_exit_status(status: str, error: str) -> int:
@@ -115,5 +130,6 @@ def summary_of(exc: BaseException) -> str:
 
 
 __all__: list[Any] = ["LabrigError", "Terminated", "interrupted", "ArchiveError",
-                      "ArchiveLocked", "ArchiveMissing", "describe", "run_exit_status", "reason",
+                      "ArchiveLocked", "ArchiveMissing", "ArchiveDamaged", "one_line", "describe",
+                      "run_exit_status", "reason",
                       "error_line", "EXIT_ERROR", "EXIT_SIGINT", "EXIT_SIGTERM"]

@@ -466,13 +466,15 @@ def write_runs(archive_path: str | os.PathLike[str], runs: Sequence[ImportedRun]
     path = Path(archive_path)
     existed = path.exists()
     written: list[str] = []
+    writers: list[Any] = []
     try:
         with store.open(path, "a") as archive:
             try:
                 for r in runs:
                     w = archive.new_run(r.protocol, r.parameters, mode="imported",
                                         bench_text=r.bench_text, columns=r.columns,
-                                        source=r.source)
+                                        source=r.source, staged=True)
+                    writers.append(w)
                     written.append(w.name)
                     for row in r.rows:
                         w.add_point(row)
@@ -481,8 +483,8 @@ def write_runs(archive_path: str | os.PathLike[str], runs: Sequence[ImportedRun]
                         w.set_summary(summary)
                     w.finish("complete")
             except BaseException:
-                for name in written:
-                    del archive.h5["runs"][name]
+                for w in writers:
+                    archive.discard_run(w)
                 raise
     except BaseException:
         if not existed and path.exists():

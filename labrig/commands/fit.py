@@ -59,6 +59,13 @@ def run_fit(args: argparse.Namespace) -> int:
     from labrig.fit import FitFailedError, FitOptions, fit_archive
     from labrig.sweep.run import scheduler_client
 
+    from labrig.store.fits import check_fit_name
+
+    if args.name is not None:  # the name is checked before the fit it names
+        try:
+            check_fit_name(args.name)
+        except ValueError as exc:
+            raise ValueError(f"--name: {exc}") from None
     options = None
     if args.contact_margin is not None:
         if not (math.isfinite(args.contact_margin) and args.contact_margin >= 0):

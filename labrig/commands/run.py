@@ -86,17 +86,18 @@ def _run_command(args: argparse.Namespace) -> int:
         from labrig.bench.file import load_bench
         config = load_bench(args.bench)
         out.parent.mkdir(parents=True, exist_ok=True)
-        store.check_writable(out)  # before any instrument is touched
-        bench = connect(config, sim=sim, seed=args.seed)
-        try:
-            proto.check_bench(bench)  # drive levels vs the bench's limits: nothing written yet
-            with store.open(out, "a") as archive, live_view(args.live) as view:
-                engine = RunEngine(bench, archive, progress=not args.quiet)
-                if view is not None:
-                    engine.subscribe(view.observer)
-                result = engine.run(proto)
-        finally:
-            bench.close()
+        store.check_writable(out)
+        with store.locked(out) as archive:  # the lock before any instrument is touched
+            bench = connect(config, sim=sim, seed=args.seed)
+            try:
+                proto.check_bench(bench)  # drive levels vs the bench's limits: no run yet
+                with live_view(args.live) as view:
+                    engine = RunEngine(bench, archive, progress=not args.quiet)
+                    if view is not None:
+                        engine.subscribe(view.observer)
+                    result = engine.run(proto)
+            finally:
+                bench.close()
     print(f"{result.run} in {out}: {result.status}, {result.n_points} points")
     for key, value in result.summary.items():
         print(f"  {key} = {value:.6g}" if isinstance(value, float) else f"  {key} = {value}")

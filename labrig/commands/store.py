@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
 from labrig import store
 from labrig.commands import plain
+from labrig.errors import ArchiveDamaged
 from labrig.store.sweeps import sweep_names, sweep_summary
 
 
@@ -38,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _summary(run: store.Run) -> dict[str, Any]:
     return {"run": run.name, "protocol": run.protocol, "status": run.status, "mode": run.mode,
             "points": run.n_points, "traces": run.n_traces,
-            "started_utc": run.attrs.get("started_utc", "")}
+            "started_utc": run.attrs.get("started_utc", ""), "checksum": run.verify().state}
 
 
 def _open(path: Path) -> store.Archive:
@@ -52,28 +54,71 @@ def _open(path: Path) -> store.Archive:
         raise ValueError(f"{path} can't be read as HDF5: {exc}") from None
 
 
+def _listing(archive: store.Archive) -> dict[str, Any]:
+    """Runs, fits, sweeps, and the parts that are damaged or half-built (not raised: listed)."""
+    from labrig.store.fits import read_fit
+
+    damaged: list[dict[str, str]] = []
+
+    def attempt(fn: Any, *a: Any) -> Any:
+        try:
+            return fn(*a)
+        except ArchiveDamaged as exc:
+            damaged.append({"path": exc.h5path, "detail": exc.detail})
+            return None
+
+    rows = []
+    for run in attempt(lambda: archive.runs) or []:
+        row = attempt(_summary, run)
+        if row is not None and row["checksum"] == "mismatch":
+            verdict = run.verify()
+            damaged.append({"path": f"{run._path}/points", "detail": verdict.detail})
+        if row is not None:
+            rows.append(row)
+    fits = []
+    fits_group = archive.h5["fits"]
+    for name in attempt(lambda: list(fits_group.keys())) or []:
+        f = attempt(read_fit, fits_group, name)
+        if f is not None:
+            fits.append({k: f[k] for k in ("name", "model_version", "runs_used", "created_utc")})
+    fits.sort(key=lambda f: (f["created_utc"], f["name"]))
+    sweeps = [sw for sw in (attempt(sweep_summary, archive.h5, n)
+                            for n in attempt(sweep_names, archive.h5) or []) if sw is not None]
+    half_built = attempt(archive.half_built) or []
+    return {"runs": rows, "fits": fits, "sweeps": sweeps, "damaged": damaged,
+            "half_built": half_built}
+
+
 def run_show(args: argparse.Namespace) -> int:
     with _open(args.file) as archive:
-        rows = [_summary(r) for r in archive.runs]
-        fits = [{k: f[k] for k in ("name", "model_version", "runs_used", "created_utc")}
-                for f in archive.fits()]
-        sweeps = [sweep_summary(archive.h5, n) for n in sweep_names(archive.h5)]
+        listing = _listing(archive)
+    rows, fits, sweeps = listing["runs"], listing["fits"], listing["sweeps"]
+    damaged, half_built = listing["damaged"], listing["half_built"]
     if args.json:
-        print(json.dumps({"file": str(args.file), "runs": rows, "fits": fits, "sweeps": sweeps},
-                         indent=2))
-        return 0
-    print(f"{args.file}: {len(rows)} run(s), {len(fits)} fit(s), {len(sweeps)} sweep(s)")
-    if rows:
-        keys = list(rows[0])
-        width = {k: max(len(k), *(len(str(r[k])) for r in rows)) for k in keys}
-        print("  ".join(k.ljust(width[k]) for k in keys).rstrip())
-        for r in rows:
-            print("  ".join(str(r[k]).ljust(width[k]) for k in keys).rstrip())
-    for f in fits:
-        print(f"fit {f['name']}: model {f['model_version']}, runs {', '.join(f['runs_used'])}, "
-              f"{f['created_utc']}")
-    for sw in sweeps:
-        print(_sweep_lines(sw))
+        print(json.dumps({"file": str(args.file), **listing}, indent=2))
+    else:
+        print(f"{args.file}: {len(rows)} run(s), {len(fits)} fit(s), {len(sweeps)} sweep(s)")
+        if rows:
+            keys = list(rows[0])
+            width = {k: max(len(k), *(len(str(r[k])) for r in rows)) for k in keys}
+            print("  ".join(k.ljust(width[k]) for k in keys).rstrip())
+            for r in rows:
+                print("  ".join(str(r[k]).ljust(width[k]) for k in keys).rstrip())
+        for f in fits:
+            print(f"fit {f['name']}: model {f['model_version']}, runs "
+                  f"{', '.join(f['runs_used'])}, {f['created_utc']}")
+        for sw in sweeps:
+            print(_sweep_lines(sw))
+        for path in half_built:
+            print(f"half-built {path}: left by a writer that was stopped (not read; `labrig "
+                  f"check --repair` moves it to lost+found)")
+        for d in damaged:
+            print(f"damaged {d['path']}: {d['detail']}")
+    if damaged:
+        print(f"labrig: error: {args.file}: {len(damaged)} damaged part(s), first "
+              f"{damaged[0]['path']}: {damaged[0]['detail']} (`labrig check --repair "
+              f"{args.file}` moves them to lost+found)", file=sys.stderr)
+        return 2
     return 0
 
 

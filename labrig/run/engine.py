@@ -319,14 +319,14 @@ def resume_run(path: str | os.PathLike[str], *, bench_file: str | Path | None = 
         name, bench_text = stored.name, stored.bench_text
     config = (load_bench(bench_file) if bench_file is not None
               else parse_bench(bench_text or "", f"{path} (stored bench file)"))
-    store.check_writable(path)  # before any instrument is touched
-    bench = connect(config, sim=sim, seed=seed)
-    try:
-        with store.open(path, "a") as archive:
+    store.check_writable(path)
+    with store.open(path, "a") as archive:  # the lock before any instrument is touched
+        bench = connect(config, sim=sim, seed=seed)
+        try:
             engine = RunEngine(bench, archive, observers=observers, progress=progress)
             return engine.resume(name)
-    finally:
-        bench.close()
+        finally:
+            bench.close()
 
 
 def protocol_total(protocol: Protocol) -> int | None:

@@ -8,11 +8,11 @@
 ...     w.finish("complete")
 """
 
-from labrig.store.archive import Archive, check_writable, open  # noqa: A004
+from labrig.store.archive import Archive, check_writable, locked, open  # noqa: A004
 from labrig.store.layout import FINAL_STATUSES, MODES, STATUSES, TRACE_COMPRESSIONS
 from labrig.store.run import Run, Trace
 from labrig.store.writer import RunWriter
 
-__all__ = ["Archive", "open", "check_writable", "Run", "RunWriter", "Trace", "STATUSES",
+__all__ = ["Archive", "open", "check_writable", "locked", "Run", "RunWriter", "Trace", "STATUSES",
            "FINAL_STATUSES",
            "MODES", "TRACE_COMPRESSIONS"]

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
+import stat
 from collections.abc import Iterator, Mapping
 from typing import Any
 
@@ -11,6 +13,7 @@ import h5py
 
 from labrig.errors import ArchiveError, ArchiveLocked, ArchiveMissing
 from labrig.store import layout as L
+from labrig.store.damage import reading
 from labrig.store.fits import read_fits, write_fit
 from labrig.store.provenance import LABRIG_VERSION, utc_now_iso
 from labrig.store.run import Run
@@ -41,7 +44,8 @@ class Archive:
         except OSError as exc:
             raise _open_error(self.path, mode, exc) from None
         try:
-            self._check_format()
+            with reading(self.path, "/"):
+                self._check_format()
         except BaseException:
             self._file.close()
             raise
@@ -94,20 +98,30 @@ class Archive:
     # --- runs ---------------------------------------------------------------------------
     @property
     def run_names(self) -> list[str]:
-        return sorted(self._file[L.RUNS_GROUP].keys())
+        with reading(self.path, f"/{L.RUNS_GROUP}"):
+            return sorted(self._file[L.RUNS_GROUP].keys())
 
     @property
     def runs(self) -> list[Run]:
         """Every run, in name (= creation) order."""
+        names = self.run_names
         g = self._file[L.RUNS_GROUP]
-        return [Run(g[n]) for n in self.run_names]
+        out = []
+        for n in names:
+            with reading(self.path, f"/{L.RUNS_GROUP}/{n}"):
+                obj = g[n]
+            if not isinstance(obj, h5py.Group):
+                from labrig.store.damage import fail
+
+                raise fail(obj, obj.name, "not a group (a run is a group)")
+            out.append(Run(obj))
+        return out
 
     def run(self, name: str) -> Run:
-        g = self._file[L.RUNS_GROUP]
-        if name not in g:
+        if name not in self.run_names:
             raise ValueError(f"no run {name!r} in {self.path}; runs: "
                              f"{', '.join(self.run_names) or '(none)'}")
-        return Run(g[name])
+        return next(r for r in self.runs if r.name == name)
 
     def __iter__(self) -> Iterator[Run]:
         return iter(self.runs)
@@ -140,23 +154,41 @@ class Archive:
                 motor_truth: Any = None, columns: Mapping[str, str],
                 trace_channels: Mapping[str, str] | None = None,
                 trace_compression: str = "auto",
-                source: Mapping[str, Any] | None = None) -> RunWriter:
+                source: Mapping[str, Any] | None = None, staged: bool = False) -> RunWriter:
         """Create the next run (``run-0001``, ...) with status ``incomplete``.
 
         ``columns``: scalar column -> unit; ``trace_channels``: trace channel -> unit (None:
         no traces); ``motor_truth``: the simulated motor's parameters (dict or dataclass,
         sim mode only); ``source``: provenance of imported points (mode ``imported``: file name,
-        SHA-256, column mapping), stored as the JSON attribute ``source``. ``trace_compression``: ``auto`` (gzip-1 + shuffle for a channel whose
-        first trace a zlib probe halves, else none), ``none``, ``gzip`` or ``lzf``.
+        SHA-256, column mapping), stored as the JSON attribute ``source``. ``trace_compression``:
+        ``auto`` (gzip-1 + shuffle for a channel whose first trace a zlib probe halves, else
+        none), ``none``, ``gzip`` or ``lzf``. ``staged``: build the run in ``/.staging`` and
+        move it under ``runs`` when it finishes (an imported run: visible only when complete).
         """
         self._require_writable()
-        group = create_run(self._file[L.RUNS_GROUP], self._next_run_name(), protocol,
+        name = self._next_run_name()
+        if staged:
+            from labrig.store.staging import stage_parent
+
+            parent = stage_parent(self._file, L.RUNS_GROUP, name)
+        else:
+            parent = self._file[L.RUNS_GROUP]
+        group = create_run(parent, name, protocol,
                            parameters, mode=mode, bench_text=bench_text, identities=identities,
                            motor_truth=motor_truth, columns=columns,
                            trace_channels=trace_channels, trace_compression=trace_compression,
                            source=source)
         self._file.flush()
-        return RunWriter(group)
+        return RunWriter(group, publish_to=L.RUNS_GROUP if staged else None)
+
+    def discard_run(self, writer: RunWriter) -> None:
+        """Delete the run ``writer`` wrote in this session (staged or published): an import
+        undone after a failure. Never used on data recorded earlier."""
+        self._require_writable()
+        group = writer._group
+        if group.id.valid:
+            del self._file[group.name]
+            self._file.flush()
 
     def resume(self, run_name: str) -> RunWriter:
         """Reopen an ``incomplete``, ``aborted`` or ``failed`` run to append more points; its
@@ -178,6 +210,13 @@ class Archive:
         """Every stored fit as a dict (see :func:`labrig.store.fits.read_fits`)."""
         return read_fits(self._file[L.FITS_GROUP])
 
+    def half_built(self) -> list[str]:
+        """HDF5 paths of parts a killed writer left in ``/.staging`` (not readable data)."""
+        from labrig.store.staging import staged_paths
+
+        with reading(self.path, f"/{L.STAGING_GROUP}"):
+            return staged_paths(self._file)
+
     def __repr__(self) -> str:
         state = "open" if self._file.id.valid else "closed"
         return f"Archive({self.path!r}, mode={self.mode!r}, {state})"
@@ -196,6 +235,7 @@ def _precheck(path: str, mode: str, hint: str = "") -> None:
     """Refuse, naming ``path``, what h5py would report obscurely (or not at all)."""
     if os.path.isdir(path):
         raise ArchiveError(f"{path} is a directory, not an archive file")
+    _refuse_special(path)
     exists = os.path.exists(path)
     if mode == "r" and not exists:
         raise ArchiveMissing(f"no archive at {path}")
@@ -218,6 +258,28 @@ def _precheck(path: str, mode: str, hint: str = "") -> None:
         if not os.access(parent, os.W_OK):
             raise ArchiveError(f"cannot create {path}: directory {parent} is "
                                f"{_read_only_reason(parent)}")
+
+
+_SPECIAL = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+            (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"))
+
+
+def _refuse_special(path: str) -> None:
+    """Refuse what cannot hold an archive: devices (``/dev/null``, ``/dev/full``), FIFOs,
+    sockets and files of the kernel's ``/proc`` and ``/sys``."""
+    real = os.path.realpath(path)
+    for root in ("/proc", "/sys"):
+        if real == root or real.startswith(root + "/"):
+            raise ArchiveError(f"{path} is in {root} (a kernel interface, not a file an "
+                               f"archive can be kept in); give a regular .h5 file")
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    for test, what in _SPECIAL:
+        if test(mode):
+            raise ArchiveError(f"{path} is {what}, not a regular file: an archive written there "
+                               f"would not be kept; give a regular .h5 file")
 
 
 def _open_error(path: str, mode: str, exc: OSError) -> ArchiveError:
@@ -243,6 +305,31 @@ def open(path: str | os.PathLike[str], mode: str = "r") -> Archive:  # noqa: A00
     """Open the archive at ``path``: ``"r"`` to read, ``"a"`` to read and write (created if
     missing)."""
     return Archive(path, mode)
+
+
+@contextlib.contextmanager
+def locked(path: str | os.PathLike[str]) -> Iterator[Archive]:
+    """The archive at ``path`` open for writing, so its lock is held (take it before any
+    instrument is connected: a refused second writer never touches the bench). A file this
+    call created is removed again if the block leaves it without runs, fits or sweeps."""
+    path = os.fspath(path)
+    existed = os.path.exists(path)
+    archive = Archive(path, "a")
+    try:
+        yield archive
+    finally:
+        empty = False
+        try:
+            h5 = archive.h5
+            empty = (not existed and h5.id.valid
+                     and all(len(h5.get(g, {})) == 0 for g in (L.RUNS_GROUP, L.FITS_GROUP,
+                                                               "sweeps", L.STAGING_GROUP)))
+        except (OSError, RuntimeError, KeyError, TypeError):
+            empty = False
+        archive.close()
+        if empty:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
 
 
 def check_writable(path: str | os.PathLike[str], hint: str = "") -> None:

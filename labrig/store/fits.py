@@ -22,8 +22,11 @@ from typing import Any
 import h5py
 import numpy as np
 
+from labrig.store.damage import reading
+from labrig.store.faults import write_step
 from labrig.store.jsonattr import from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
+from labrig.store import layout as L
 
 _STR = h5py.string_dtype("utf-8")
 
@@ -105,14 +108,22 @@ def _read_table(group: h5py.Group) -> list[dict[str, Any]]:
     return out
 
 
+def check_fit_name(name: Any) -> str:
+    """``name`` if it can name a fit (``ValueError`` naming what is allowed otherwise)."""
+    if not isinstance(name, str) or not name or "/" in name or name in (".", "..") \
+            or name.startswith(".") or not name.isprintable():
+        raise ValueError(f"fit name {name!r} is not allowed: a non-empty printable name "
+                         "without '/' that does not start with '.'")
+    return name
+
+
 def write_fit(fits: h5py.Group, name: str, result: Mapping[str, Any], runs_used: list[str],
               model_version: str, *, known_runs: list[str], overwrite: bool = False,
               array_attrs: Mapping[str, Mapping[str, Any]] | None = None) -> None:
     """Store ``result``: top-level numpy arrays become datasets, top-level table groups (name
     -> list of row dicts) groups of column datasets, the rest one JSON attribute (module
     docstring). ``array_attrs``: extra attributes per array key (``unit``, ``names``)."""
-    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
-        raise ValueError(f"fit name {name!r} is not allowed: a non-empty string without '/'")
+    check_fit_name(name)
     if not isinstance(result, Mapping):
         raise ValueError(f"result must be a dict, got {type(result).__name__}")
     if not isinstance(model_version, str) or not model_version:
@@ -146,11 +157,28 @@ def write_fit(fits: h5py.Group, name: str, result: Mapping[str, Any], runs_used:
         "labrig_version": LABRIG_VERSION,
         "git_commit": git_commit(),
     }
-    if name in fits:
-        del fits[name]
-    group = fits.create_group(name)
+    from labrig.store.staging import discard, publish, stage
+
+    h5 = fits.file
+    group = stage(h5, L.FITS_GROUP, name)
+    try:
+        _fill_fit(group, attrs, arrays, tables, array_attrs)
+        if name in fits:   # overwrite: the old fit goes only when the new one is complete
+            write_step(f"replace fit {name}")
+            del fits[name]
+        publish(h5, group, L.FITS_GROUP)
+    except BaseException:
+        discard(h5, group)
+        raise
+
+
+def _fill_fit(group: h5py.Group, attrs: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
+              tables: Mapping[str, Any],
+              array_attrs: Mapping[str, Mapping[str, Any]] | None) -> None:
+    write_step(f"fit attributes {group.name}")
     group.attrs.update(attrs)
     for k, v in arrays.items():
+        write_step(f"fit array {k}")
         ds = group.create_dataset(k, data=v)
         extra = dict((array_attrs or {}).get(k, {}))
         ds.attrs["unit"] = str(extra.pop("unit", "1"))
@@ -160,25 +188,45 @@ def write_fit(fits: h5py.Group, name: str, result: Mapping[str, Any], runs_used:
         tg = group.create_group(k)
         tg.attrs["names"] = json.dumps(list(t))
         for table_name, rows in t.items():
+            write_step(f"fit table {k}/{table_name}")
             _write_table(tg.create_group(table_name), rows)
-    fits.file.flush()
 
 
 def read_fits(fits: h5py.Group) -> list[dict[str, Any]]:
     """Every fit as a dict (name, model_version, runs_used, created_utc, labrig_version,
     git_commit, result), oldest first; arrays as numpy arrays, tables as lists of row dicts."""
-    out = []
-    for name, group in fits.items():
+    with reading(fits, fits.name):
+        names = list(fits.keys())
+    out = [read_fit(fits, name) for name in names]
+    out.sort(key=lambda d: (d["created_utc"], d["name"]))
+    return out
+
+
+def read_fit(fits: h5py.Group, name: str) -> dict[str, Any]:
+    """The fit ``fits/<name>`` as a dict (:func:`read_fits`); damage at its path raises
+    :class:`labrig.errors.ArchiveDamaged`."""
+    with reading(fits, f"{fits.name}/{name}"):
+        group = fits[name]
         a = group.attrs
         result = from_json(a["result"]) or {}
+        if not isinstance(result, dict):
+            raise TypeError("attribute 'result' is not a JSON object")
         for k in json.loads(a["array_keys"]):
             result[k] = group[k][()]
         for k in json.loads(a.get("table_keys", "[]")):
             tg = group[k]
             result[k] = {n: _read_table(tg[n]) for n in json.loads(tg.attrs["names"])}
-        out.append({"name": name, "model_version": a["model_version"],
-                    "runs_used": json.loads(a["runs_used"]), "created_utc": a["created_utc"],
-                    "labrig_version": a["labrig_version"], "git_commit": a["git_commit"],
-                    "result": result})
-    out.sort(key=lambda d: (d["created_utc"], d["name"]))
-    return out
+        text = {k: _str(a[k]) for k in ("model_version", "created_utc", "labrig_version",
+                                        "git_commit")}
+        runs_used = json.loads(a["runs_used"])
+        if not isinstance(runs_used, list):
+            raise TypeError("attribute 'runs_used' is not a JSON list")
+        return {"name": name, **text, "runs_used": runs_used, "result": result}
+
+
+def _str(value: Any) -> str:
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    if not isinstance(value, str):
+        raise TypeError(f"{type(value).__name__} {value!r} where text belongs")
+    return value

@@ -55,6 +55,7 @@ class TableAppender:
         self._buffer = np.empty(self._chunk, dtype=self.dtype)
         self._mtype = h5py.h5t.py_create(self.dtype)
         self._mspace = h5py.h5s.create_simple((1,))
+        self._last = 0
         self._load()
 
     def _load(self) -> None:
@@ -88,7 +89,12 @@ class TableAppender:
             fspace.select_hyperslab((n,), (1,))
             self._id.write(self._mspace, fspace, self._buffer[k:k + 1], mtype=self._mtype)
         self._n = n + 1
+        self._last = k
         return n
+
+    def last_bytes(self) -> bytes:
+        """The raw bytes of the row :meth:`append` wrote last."""
+        return self._buffer[self._last:self._last + 1].tobytes()
 
 
 class RowAppender:

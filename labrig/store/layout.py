@@ -54,3 +54,18 @@ MAX_TEXT_ATTR_BYTES = 60_000
 #: Target size of one chunk of the ``points`` and ``timebase`` tables (each flush rewrites the
 #: chunk being filled, so it is kept small).
 TABLE_CHUNK_BYTES = 16_384
+
+#: Hidden root group where a fit, an imported run or a sweep's metadata is built; it is moved to
+#: its place (``/.staging/runs/run-0003`` -> ``/runs/run-0003``) in one step when complete.
+STAGING_GROUP = ".staging"
+#: Root group where ``labrig check --repair`` (and a writer re-using a half-built name) moves
+#: damaged or half-built parts, each with the attributes of :data:`LOST_ATTRS`; never deleted.
+LOST_GROUP = "lost+found"
+LOST_ATTRS = ("lost_original_path", "lost_reason", "lost_moved_utc")
+
+#: Attribute of ``points``: int64 ``[n_rows, crc32]``, the CRC-32 (zlib) of the raw bytes of
+#: rows ``0 .. n_rows - 1`` (the table's compound type, little-endian, packed), rewritten at each
+#: flush. Archives written before it was added have none ("no checksum").
+CHECKSUM = "checksum"
+CHECKSUM_KIND = "checksum_kind"
+CHECKSUM_KIND_VALUE = "crc32 of rows 0..n_rows-1 (raw little-endian row bytes)"

@@ -12,6 +12,8 @@ import numpy as np
 import pandas as pd
 
 from labrig.store import layout as L
+from labrig.store.checksum import Verdict, verify
+from labrig.store.damage import fail, guarded
 from labrig.store.jsonattr import from_json
 from labrig.store.provenance import parse_iso
 
@@ -46,10 +48,12 @@ class Run:
 
     def __init__(self, group: h5py.Group):
         self._group = group
+        self._path: str = group.name
         self.name: str = group.name.rsplit("/", 1)[-1]
 
     # --- attributes ---------------------------------------------------------------------
     @property
+    @guarded
     def attrs(self) -> dict[str, Any]:
         """Every attribute, JSON ones decoded (parameters, identities, motor_truth, resumes)."""
         out: dict[str, Any] = {}
@@ -59,28 +63,46 @@ class Run:
                                            "resumes", "source") else v
         return out
 
+    @guarded
     def _attr(self, key: str, default: str = "") -> str:
-        return _text(self._group.attrs.get(key, default))
+        value = self._group.attrs.get(key, default)
+        if not isinstance(value, (str, bytes)):
+            raise fail(self._group, f"{self._path}.attrs[{key!r}]",
+                       f"{type(value).__name__} {value!r}, expected text")
+        return _text(value)
 
     @property
+    @guarded
     def protocol(self) -> str:
         return self._attr("protocol")
 
     @property
+    @guarded
     def parameters(self) -> dict[str, Any]:
         return from_json(self._attr("parameters")) or {}
 
     @property
+    @guarded
     def status(self) -> str:
         """One of complete, aborted, failed, incomplete (still being written, or crashed)."""
-        return self._attr("status")
+        status = self._attr("status")
+        if status not in L.STATUSES:
+            raise fail(self._group, f"{self._path}.attrs['status']",
+                       f"{status!r}; allowed: {', '.join(L.STATUSES)}")
+        return status
 
     @property
+    @guarded
     def mode(self) -> str:
         """``sim``, ``bench`` or ``imported``."""
-        return self._attr("mode")
+        mode = self._attr("mode")
+        if mode not in L.MODES:
+            raise fail(self._group, f"{self._path}.attrs['mode']",
+                       f"{mode!r}; allowed: {', '.join(L.MODES)}")
+        return mode
 
     @property
+    @guarded
     def started(self) -> _dt.datetime:
         """UTC start time (aware datetime)."""
         started = parse_iso(self._attr("started_utc"))
@@ -89,53 +111,64 @@ class Run:
         return started
 
     @property
+    @guarded
     def ended(self) -> _dt.datetime | None:
         """UTC end time, ``None`` while the run is incomplete."""
         return parse_iso(self._attr("ended_utc"))
 
     @property
+    @guarded
     def labrig_version(self) -> str:
         return self._attr("labrig_version")
 
     @property
+    @guarded
     def git_commit(self) -> str:
         return self._attr("git_commit")
 
     @property
+    @guarded
     def bench_text(self) -> str:
         return self._attr("bench_text")
 
     @property
+    @guarded
     def identities(self) -> dict[str, Any]:
         return from_json(self._attr("identities")) or {}
 
     @property
+    @guarded
     def motor_truth(self) -> dict[str, Any] | None:
         """The simulated motor's parameters (sim runs), ``None`` for bench runs."""
         return from_json(self._attr("motor_truth"))
 
     @property
+    @guarded
     def source(self) -> dict[str, Any] | None:
         """Provenance of an imported run (file name, SHA-256, mapping, units, conditions);
         ``None`` for measured runs."""
         return from_json(self._attr("source", "null"))
 
     @property
+    @guarded
     def traceback(self) -> str:
         return self._attr("traceback")
 
     @property
+    @guarded
     def wire_log(self) -> str:
         """The run's wire and step log (``--wire-log``), ``""`` if none was recorded."""
         ds = self._group.get(L.WIRE_LOG)
         return "" if ds is None else str(ds.asstr()[()])
 
     @property
+    @guarded
     def summary(self) -> dict[str, Any]:
         """The protocol's derived results of a complete run (``{}`` if none)."""
         return from_json(self._attr("summary", "{}")) or {}
 
     @property
+    @guarded
     def resumes(self) -> list[dict[str, Any]]:
         """One entry (utc, n_points, previous_status, previous_traceback_tail, labrig_version,
         git_commit) per resume."""
@@ -143,31 +176,65 @@ class Run:
 
     # --- points -------------------------------------------------------------------------
     @property
+    @guarded
     def units(self) -> dict[str, str]:
         """Unit of each column of :attr:`points` (``trace_index`` is unitless)."""
-        return json.loads(self._group[L.POINTS].attrs["units"])
+        units = json.loads(self._points_ds().attrs["units"])
+        if not isinstance(units, dict):
+            raise fail(self._group, f"{self._path}/{L.POINTS}.attrs['units']",
+                       "not a JSON object column -> unit")
+        return units
 
     @property
+    @guarded
     def columns(self) -> list[str]:
         """The scalar columns, in table order (without ``trace_index`` and the trace time base)."""
-        return [c for c in self._group[L.POINTS].dtype.names if c not in L.LINK_FIELDS]
+        return [c for c in self._points_ds().dtype.names if c not in L.LINK_FIELDS]
 
+    @guarded
+    def _points_ds(self) -> h5py.Dataset:
+        """The ``points`` table, checked to be a 1-D compound dataset with ``trace_index``."""
+        ds = self._group.get(L.POINTS)
+        where = f"{self._path}/{L.POINTS}"
+        if not isinstance(ds, h5py.Dataset):
+            raise fail(self._group, where, "missing" if ds is None else "not a dataset")
+        names = ds.dtype.names
+        if names is None or ds.ndim != 1:
+            raise fail(self._group, where, f"a {ds.ndim}-D {ds.dtype} dataset, expected the "
+                       "1-D compound points table")
+        if L.TRACE_INDEX not in names or ds.dtype.fields[L.TRACE_INDEX][0].kind not in "iu":
+            raise fail(self._group, where, f"no integer field {L.TRACE_INDEX!r}")
+        return ds
+
+    @guarded
+    def verify(self) -> Verdict:
+        """The points checked against their stored checksum (:mod:`labrig.store.checksum`)."""
+        return verify(self._points_ds(), finished=self.status in L.FINAL_STATUSES)
+
+    @guarded
     def _table(self) -> np.ndarray:
-        arr = self._group[L.POINTS][()]
+        ds = self._points_ds()
+        verdict = self.verify()
+        if verdict.damaged:
+            raise fail(self._group, f"{self._path}/{L.POINTS}", verdict.detail)
+        arr = ds[()]
         bad = np.flatnonzero(arr[L.TRACE_INDEX] == L.UNWRITTEN)
         return arr[: bad[0]] if bad.size else arr
 
+    @guarded
     def _trace_index(self) -> np.ndarray:
-        tix = self._group[L.POINTS].fields(L.TRACE_INDEX)[()]
+        tix = self._points_ds().fields(L.TRACE_INDEX)[()]
         bad = np.flatnonzero(tix == L.UNWRITTEN)
         return tix[: bad[0]] if bad.size else tix
 
     @property
+    @guarded
     def n_points(self) -> int:
         """Points written (a row a crash left half-written is not counted)."""
         return int(self._trace_index().size)
 
     @property
+    @guarded
     def points(self) -> pd.DataFrame:
         """One row per point; ``df.attrs["units"]`` maps each column to its unit."""
         df = pd.DataFrame(self._table())
@@ -176,12 +243,14 @@ class Run:
 
     # --- traces -------------------------------------------------------------------------
     @property
+    @guarded
     def trace_channels(self) -> dict[str, str]:
         """Channel -> unit of the run's traces (empty if the run records none)."""
         tg = self._group.get(L.TRACES_GROUP)
         return {} if tg is None else json.loads(tg.attrs["channels"])
 
     @property
+    @guarded
     def n_traces(self) -> int:
         return int((self._trace_index() >= 0).sum())
 
@@ -192,15 +261,19 @@ class Run:
                 or not 0 <= point < n:
             raise ValueError(f"point must be an integer in 0..{n - 1} for run {self.name}, "
                              f"got {point!r}")
-        row = self._group[L.POINTS][int(point)]
-        tix = int(row[L.TRACE_INDEX])
-        if tix < 0:
+        if int(self._trace_index()[int(point)]) < 0:
             raise ValueError(f"point {point} of run {self.name} has no trace")
+        return self._trace(int(point))
+
+    @guarded
+    def _trace(self, point: int) -> Trace:
+        row = self._points_ds()[point]
+        tix = int(row[L.TRACE_INDEX])
         ns, t0, dt = int(row[L.TRACE_N]), float(row[L.TRACE_T0]), float(row[L.TRACE_DT])
         tg = self._group[L.TRACES_GROUP]
         channels = self.trace_channels
         data = {ch: tg[ch][tix, :ns] for ch in channels}
-        return Trace(point=int(point), index=tix, t0_s=t0, dt_s=dt,
+        return Trace(point=point, index=tix, t0_s=t0, dt_s=dt,
                      t_s=t0 + dt * np.arange(ns), data=data, units=dict(channels))
 
     def to_xarray(self) -> Any:

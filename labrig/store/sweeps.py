@@ -17,6 +17,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from labrig.store.damage import reading
+from labrig.store.faults import write_step
 from labrig.store.jsonattr import check_text, from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
 
@@ -46,14 +48,18 @@ def _dataset(group: h5py.Group, name: str, data: np.ndarray | None, shape: tuple
 def sweep_names(h5: h5py.File) -> list[str]:
     """Names of the sweeps in an open archive file (none if it has no ``sweeps`` group)."""
     g = h5.get(SWEEPS_GROUP)
-    return sorted(g.keys()) if isinstance(g, h5py.Group) else []
+    with reading(h5, f"/{SWEEPS_GROUP}"):
+        return sorted(g.keys()) if isinstance(g, h5py.Group) else []
 
 
 def create_sweep(h5: h5py.File, name: str, *, inputs: Mapping[str, tuple[np.ndarray, str]],
-                 outputs: Mapping[str, str], chunk: int, attrs: Mapping[str, Any]) -> h5py.Group:
+                 outputs: Mapping[str, str], chunk: int, attrs: Mapping[str, Any],
+                 text_attrs: Mapping[str, str] | None = None) -> h5py.Group:
     """Create ``sweeps/<name>``: ``inputs`` name -> (values, unit), every array the same length
     ``n``; ``outputs`` name -> unit (NaN until computed); ``chunk`` variants per chunk; ``attrs``
-    extra JSON-able attributes (stored as JSON text, e.g. the spec)."""
+    extra JSON-able attributes (stored as JSON text, e.g. the spec); ``text_attrs`` plain text
+    attributes. Built in ``/.staging/sweeps/<name>``, then moved to ``sweeps/<name>`` in one
+    step: the group is visible only with all its metadata."""
     if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
         raise ValueError(f"sweep name {name!r} is not allowed: a non-empty string without '/'")
     root = h5.require_group(SWEEPS_GROUP)
@@ -65,25 +71,41 @@ def create_sweep(h5: h5py.File, name: str, *, inputs: Mapping[str, tuple[np.ndar
     n = lengths.pop() if lengths else 1
     n_chunks = -(-n // int(chunk))
     encoded = {k: to_json(v, f"sweep attribute {k}") for k, v in attrs.items()}
-    g = root.create_group(name)
+    from labrig.store.staging import discard, publish, stage
+
+    g = stage(h5, SWEEPS_GROUP, name)
+    try:
+        _fill_sweep(g, inputs, outputs, n, int(chunk), n_chunks, encoded, text_attrs or {})
+        publish(h5, g, SWEEPS_GROUP)
+    except BaseException:
+        discard(h5, g)
+        raise
+    return root[name]
+
+
+def _fill_sweep(g: h5py.Group, inputs: Mapping[str, tuple[np.ndarray, str]],
+                outputs: Mapping[str, str], n: int, chunk: int, n_chunks: int,
+                encoded: Mapping[str, str], text_attrs: Mapping[str, str]) -> None:
+    write_step(f"sweep attributes {g.name}")
     g.attrs.update({"status": "incomplete", "n_variants": n, "chunk": int(chunk),
                     "n_chunks": n_chunks, "input_names": json.dumps(list(inputs)),
                     "output_names": json.dumps(list(outputs)), "created_utc": utc_now_iso(),
                     "ended_utc": "", "labrig_version": LABRIG_VERSION,
                     "git_commit": git_commit(), "resumes": "[]", "traceback": "",
-                    "json_attrs": json.dumps(list(encoded)), **encoded})
+                    "json_attrs": json.dumps(list(encoded)), **encoded, **text_attrs})
     gi, go, gc = g.create_group(INPUTS), g.create_group(OUTPUTS), g.create_group(CHUNKS)
     for k, (values, unit) in inputs.items():
+        write_step(f"sweep input {k}")
         _dataset(gi, k, np.asarray(values, dtype=float), (n,), "<f8", np.nan, unit)
     for k, unit in outputs.items():
+        write_step(f"sweep output {k}")
         _dataset(go, k, None, (n,), "<f8", np.nan, unit)
+    write_step("sweep chunk table")
     _dataset(gc, "done", None, (n_chunks,), "i1", 0, "1")
     _dataset(gc, "session", None, (n_chunks,), "<i4", -1, "1")
     _dataset(gc, "wall_s", None, (n_chunks,), "<f8", np.nan, "s")
     _dataset(gc, "simulated_s", None, (n_chunks,), "<f8", np.nan, "s")
     _dataset(gc, "finished_utc", None, (n_chunks,), "S32", b"", "")
-    h5.flush()
-    return g
 
 
 class SweepWriter:
@@ -123,7 +145,9 @@ class SweepWriter:
         gc["wall_s"][index] = float(results.get("wall_s", np.nan))
         gc["simulated_s"][index] = float(results.get("simulated_s", np.nan))
         gc["finished_utc"][index] = utc_now_iso().encode()
+        write_step(f"sweep chunk {index} flush")
         self.group.file.flush()
+        write_step(f"sweep chunk {index} done flag")
         self._done[index] = 1
         self.group.file.flush()
 
@@ -131,6 +155,7 @@ class SweepWriter:
         if status not in SWEEP_STATUSES:
             raise ValueError(f"status {status!r}; allowed: {', '.join(SWEEP_STATUSES)}")
         check_text(traceback[-50_000:], "traceback")
+        write_step(f"sweep status {status}")
         self.group.attrs["status"] = status
         self.group.attrs["ended_utc"] = utc_now_iso() if status != "incomplete" else ""
         self.group.attrs["traceback"] = traceback[-50_000:]
@@ -141,7 +166,10 @@ def open_sweep_writer(h5: h5py.File, name: str) -> SweepWriter:
     """Reopen ``sweeps/<name>`` to add chunks: a new session (1 + number of earlier resumes)
     recorded in the ``resumes`` attribute; status back to ``incomplete``."""
     g = h5[SWEEPS_GROUP][name]
-    resumes = json.loads(g.attrs["resumes"])
+    with reading(g, g.name):
+        resumes = json.loads(g.attrs["resumes"])
+        str(g.attrs["status"])
+    write_step(f"sweep resume {name}")
     done = int(np.count_nonzero(g[CHUNKS]["done"][...] == 1))
     resumes.append({"utc": utc_now_iso(), "chunks_kept": done,
                     "previous_status": str(g.attrs["status"]), "labrig_version": LABRIG_VERSION,
@@ -159,7 +187,11 @@ def read_sweep(h5: h5py.File, name: str) -> dict[str, Any]:
     if name not in sweep_names(h5):
         raise ValueError(f"{h5.filename} has no sweep {name!r}; sweeps: "
                          f"{', '.join(sweep_names(h5)) or '(none)'}")
-    g = h5[SWEEPS_GROUP][name]
+    with reading(h5, f"/{SWEEPS_GROUP}/{name}"):
+        return _read_sweep(h5[SWEEPS_GROUP][name], name)
+
+
+def _read_sweep(g: h5py.Group, name: str) -> dict[str, Any]:
     attrs: dict[str, Any] = {}
     json_keys = set(json.loads(g.attrs.get("json_attrs", "[]"))) | {"input_names",
                                                                    "output_names", "resumes"}
@@ -184,7 +216,11 @@ def sweep_summary(h5: h5py.File, name: str) -> dict[str, Any]:
     """What ``labrig show`` lists of ``sweeps/<name>`` (no output data read): status, variants
     and chunks done of the total, sampling, each input's unit, number of distinct values and
     range, each output's unit, creation time."""
-    g = h5[SWEEPS_GROUP][name]
+    with reading(h5, f"/{SWEEPS_GROUP}/{name}"):
+        return _sweep_summary(h5[SWEEPS_GROUP][name], name)
+
+
+def _sweep_summary(g: h5py.Group, name: str) -> dict[str, Any]:
     n, chunk = int(g.attrs["n_variants"]), int(g.attrs["chunk"])
     done = np.flatnonzero(g[CHUNKS]["done"][...] == 1)
     variants_done = int(np.sum(np.minimum((done + 1) * chunk, n) - done * chunk))

@@ -13,6 +13,8 @@ import h5py
 import numpy as np
 
 from labrig.store import layout as L
+from labrig.store.checksum import PointsChecksum
+from labrig.store.faults import write_step
 from labrig.store.h5append import RowAppender, TableAppender
 from labrig.store.jsonattr import check_text, from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
@@ -106,6 +108,7 @@ def create_run(runs: h5py.Group, name: str, protocol: str, parameters: Mapping[s
     }
     if source is not None:
         attrs["source"] = to_json(dict(source), "source")
+    write_step(f"create run {name}")
     group = runs.create_group(name)
     group.attrs.update(attrs)
     dtype = points_dtype(list(cols), chans is not None)
@@ -134,8 +137,11 @@ class RunWriter:
     leaves every acknowledged point readable.
     """
 
-    def __init__(self, group: h5py.Group, *, resume: bool = False):
+    def __init__(self, group: h5py.Group, *, resume: bool = False,
+                 publish_to: str | None = None):
+        """``publish_to``: the group (``runs``) a staged run is moved to when it finishes."""
         self._group = group
+        self._publish_to = publish_to
         self._file = group.file
         self.name: str = group.name.rsplit("/", 1)[-1]
         if resume:
@@ -160,6 +166,8 @@ class RunWriter:
         self.finished = False
         if resume:
             self._prepare_resume()
+        n_rows = self._points.n_rows
+        self._checksum = PointsChecksum(pts, n_rows, crc=0 if n_rows == 0 else None)
         tix = self._trace_index()
         self.n_points: int = int(tix.size)
         self.n_traces: int = int((tix >= 0).sum())
@@ -256,6 +264,8 @@ class RunWriter:
         self._col_index = {c: i for i, c in enumerate(self._column_order)}
         self._nan_row = [math.nan] * len(self._column_order)
         self._points = TableAppender(self._group[L.POINTS])
+        self._checksum = PointsChecksum(self._group[L.POINTS], self._points.n_rows)
+        self._file.flush()
 
     # --- points -------------------------------------------------------------------------
     def _check_open(self) -> None:
@@ -349,6 +359,7 @@ class RunWriter:
         """
         self._check_open()
         row = self._scalar_row(values)
+        write_step(f"point {self.n_points} of {self.name}")
         if self._has_timestamp:
             row.append(time.time() if timestamp_s is None else
                        _finite(timestamp_s, "timestamp_s", "a finite Unix time in s"))
@@ -371,6 +382,7 @@ class RunWriter:
             if self.trace_channels is not None:
                 row += [math.nan, math.nan, 0]
         index = self._points.append(tuple(row))   # the point's row commits the point
+        self._checksum.add(self._points.last_bytes())
         self._file.flush()
         self.n_points = index + 1
         if trace is not None:
@@ -382,7 +394,9 @@ class RunWriter:
         """Store the protocol's derived results (e.g. the stall force) as the run's ``summary``
         attribute (JSON), and flush."""
         self._check_open()
-        self._group.attrs["summary"] = to_json(dict(summary), "summary")
+        text = to_json(dict(summary), "summary")
+        write_step(f"summary of {self.name}")
+        self._group.attrs["summary"] = text
         self._file.flush()
 
     def add_wire_log(self, text: str) -> None:
@@ -420,6 +434,7 @@ class RunWriter:
         if len(raw) > L.MAX_TEXT_ATTR_BYTES:
             tb = "[...truncated]\n" + raw[-(L.MAX_TEXT_ATTR_BYTES - 100):].decode(
                 "utf-8", errors="ignore")
+        write_step(f"finish {self.name}")
         self._group.attrs["ended_utc"] = utc_now_iso()
         self._group.attrs["traceback"] = tb
         self._group.attrs["status"] = status
@@ -427,6 +442,11 @@ class RunWriter:
 
         write_nexus(self._group)
         self._file.flush()
+        if self._publish_to is not None:
+            from labrig.store.staging import publish
+
+            publish(self._file, self._group, self._publish_to)
+            self._publish_to = None
         self.finished = True
 
     def __repr__(self) -> str:

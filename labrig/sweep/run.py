@@ -162,9 +162,7 @@ def _prepare(spec: SweepSpec, archive: store.Archive, resume: bool) -> tuple[SW.
         attrs={"spec_text": spec.text, "spec_source": spec.source,
                "sampling": spec.sampling, "grid_shape": list(spec.grid_shape),
                "motor": spec.motor, "base_motor": spec.base_motor, "fixed": spec.fixed,
-               "sim": spec.sim})
-    h5[SW.SWEEPS_GROUP][spec.name].attrs["spec_identity"] = spec.identity()
-    h5.flush()
+               "sim": spec.sim}, text_attrs={"spec_identity": spec.identity()})
     return SW.SweepWriter(h5[SW.SWEEPS_GROUP][spec.name], session=0), 0
 
 
