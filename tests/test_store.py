@@ -364,8 +364,10 @@ def test_cli_show_and_export(path, tmp_path, capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0].endswith("2 run(s), 0 fit(s), 0 sweep(s)")
     header, first, second = out[1].split(), out[2].split(), out[3].split()
-    assert header == ["run", "protocol", "status", "mode", "points", "traces", "started_utc"]
+    assert header == ["run", "protocol", "status", "mode", "points", "traces", "started_utc",
+                      "checksum"]
     assert first[:6] == ["run-0001", "frequency_sweep", "complete", "sim", "6", "5"]
+    assert first[-1] == second[-1] == "ok"
     assert second[:6] == ["run-0002", "stall", "aborted", "bench", "1", "0"]
     assert cli_main(["show", str(path), "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)

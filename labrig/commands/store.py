@@ -70,9 +70,6 @@ def _listing(archive: store.Archive) -> dict[str, Any]:
     rows = []
     for run in attempt(lambda: archive.runs) or []:
         row = attempt(_summary, run)
-        if row is not None and row["checksum"] == "mismatch":
-            verdict = run.verify()
-            damaged.append({"path": f"{run._path}/points", "detail": verdict.detail})
         if row is not None:
             rows.append(row)
     fits = []
@@ -84,6 +81,11 @@ def _listing(archive: store.Archive) -> dict[str, Any]:
     fits.sort(key=lambda f: (f["created_utc"], f["name"]))
     sweeps = [sw for sw in (attempt(sweep_summary, archive.h5, n)
                             for n in attempt(sweep_names, archive.h5) or []) if sw is not None]
+    from labrig.store.check import check_open
+
+    seen = {d["path"] for d in damaged}
+    damaged += [{"path": f.path, "detail": f.detail} for f in check_open(archive).findings
+                if f.kind == "damaged" and f.path not in seen]
     half_built = attempt(archive.half_built) or []
     return {"runs": rows, "fits": fits, "sweeps": sweeps, "damaged": damaged,
             "half_built": half_built}

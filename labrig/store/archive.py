@@ -270,16 +270,18 @@ def _refuse_special(path: str) -> None:
     real = os.path.realpath(path)
     for root in ("/proc", "/sys"):
         if real == root or real.startswith(root + "/"):
-            raise ArchiveError(f"{path} is in {root} (a kernel interface, not a file an "
-                               f"archive can be kept in); give a regular .h5 file")
+            what = (f"{path} is" if os.path.exists(path) else f"cannot create {path}: it "
+                    "would be")
+            raise ArchiveError(f"{what} in {root} (a kernel interface, not a file an archive "
+                               f"can be kept in); give a regular .h5 file")
     try:
         mode = os.stat(path).st_mode
     except OSError:
         return
     for test, what in _SPECIAL:
         if test(mode):
-            raise ArchiveError(f"{path} is {what}, not a regular file: an archive written there "
-                               f"would not be kept; give a regular .h5 file")
+            raise ArchiveError(f"{path} is {what}, not a regular file (an archive is a "
+                               f"regular .h5 file)")
 
 
 def _open_error(path: str, mode: str, exc: OSError) -> ArchiveError:

@@ -39,6 +39,12 @@ class Trace:
         return int(self.t_s.size)
 
 
+#: run attributes that are text (JSON text included)
+_TEXT_ATTRS = ("protocol", "parameters", "labrig_version", "git_commit", "started_utc",
+               "ended_utc", "status", "mode", "bench_text", "identities", "motor_truth",
+               "traceback", "resumes", "source", "summary")
+
+
 def _text(value: Any) -> str:
     return value.decode("utf-8") if isinstance(value, bytes) else str(value)
 
@@ -58,7 +64,14 @@ class Run:
         """Every attribute, JSON ones decoded (parameters, identities, motor_truth, resumes)."""
         out: dict[str, Any] = {}
         for k, v in self._group.attrs.items():
+            if k in _TEXT_ATTRS and not isinstance(v, (str, bytes)):
+                raise fail(self._group, f"{self._path}.attrs[{k!r}]",
+                           f"{type(v).__name__} {v!r}, expected text")
             v = _text(v) if isinstance(v, (str, bytes)) else v
+            if isinstance(v, np.generic):
+                v = v.item()
+            elif isinstance(v, np.ndarray):
+                v = v.tolist()
             out[k] = from_json(v) if k in ("parameters", "identities", "motor_truth",
                                            "resumes", "source") else v
         return out

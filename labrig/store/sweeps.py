@@ -191,7 +191,23 @@ def read_sweep(h5: h5py.File, name: str) -> dict[str, Any]:
         return _read_sweep(h5[SWEEPS_GROUP][name], name)
 
 
+def _require(g: h5py.Group) -> None:
+    """``TypeError`` / ``KeyError`` naming the attribute if the group's core attributes are
+    missing or of the wrong type."""
+    for key in ("n_variants", "chunk", "n_chunks"):
+        value = g.attrs[key]
+        if not isinstance(value, (int, np.integer)) or value < (0 if key == "n_variants" else 1):
+            raise TypeError(f"attribute {key!r} is {value!r}, expected an integer")
+    for key in ("status", "input_names", "output_names", "created_utc"):
+        if not isinstance(g.attrs[key], (str, bytes)):
+            raise TypeError(f"attribute {key!r} is {g.attrs[key]!r}, expected text")
+    for key in ("input_names", "output_names"):
+        if not isinstance(json.loads(g.attrs[key]), list):
+            raise TypeError(f"attribute {key!r} is not a JSON list")
+
+
 def _read_sweep(g: h5py.Group, name: str) -> dict[str, Any]:
+    _require(g)
     attrs: dict[str, Any] = {}
     json_keys = set(json.loads(g.attrs.get("json_attrs", "[]"))) | {"input_names",
                                                                    "output_names", "resumes"}
@@ -221,6 +237,7 @@ def sweep_summary(h5: h5py.File, name: str) -> dict[str, Any]:
 
 
 def _sweep_summary(g: h5py.Group, name: str) -> dict[str, Any]:
+    _require(g)
     n, chunk = int(g.attrs["n_variants"]), int(g.attrs["chunk"])
     done = np.flatnonzero(g[CHUNKS]["done"][...] == 1)
     variants_done = int(np.sum(np.minimum((done + 1) * chunk, n) - done * chunk))

@@ -186,6 +186,7 @@ class RunWriter:
         tix = self._trace_index()
         bad = np.flatnonzero(tix == L.UNWRITTEN)
         n_points = int(bad[0]) if bad.size else int(tix.size)
+        write_step(f"resume {self.name}")
         self._points.truncate(n_points)
         n_traces = int((tix[:n_points] >= 0).sum())
         for app in self._channels.values():
@@ -235,6 +236,7 @@ class RunWriter:
             rows = old_ds[()]
             for c in names:
                 data[c] = rows[c]
+        write_step(f"add columns to {self.name}")
         tmp_name, old_name = L.POINTS + ".new", L.POINTS + ".old"
         if tmp_name in self._group:
             del self._group[tmp_name]
@@ -405,6 +407,7 @@ class RunWriter:
         self._check_open()
         if not isinstance(text, str):
             raise ValueError(f"wire log must be text, got {type(text).__name__}")
+        write_step(f"wire log of {self.name}")
         old = self._group.get(L.WIRE_LOG)
         sessions = 1
         if old is not None:
