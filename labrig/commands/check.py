@@ -55,7 +55,9 @@ def run_check(args: argparse.Namespace) -> int:
         kinds = sorted({f.kind for f in report.problems})
         hint = ("" if args.repair else f"; `labrig check --repair {args.file}` moves them to "
                 "lost+found")
+        first = report.problems[0]
         print(f"labrig: error: {args.file}: {len(report.problems)} "
-              f"{' and '.join(kinds)} part(s){hint}", file=sys.stderr)
+              f"{' and '.join(kinds)} part(s), first {first.path}: {first.detail}{hint}",
+              file=sys.stderr)
         return 2
     return 0
