@@ -146,6 +146,13 @@ def _no_trace_index(f: h5py.File) -> None:
     f[f"{COMPLETE}/points"].attrs["units"] = units
 
 
+def _zero_checksum(f: h5py.File) -> None:
+    ds = f[f"{COMPLETE}/points"]
+    rows = ds[()]
+    rows["row_checksum"][2] = 0
+    ds[...] = rows
+
+
 @dataclass(frozen=True)
 class Damage:
     """One way to damage the base archive: ``part`` it hits, ``fatal``: the part's data can't
@@ -180,7 +187,7 @@ DAMAGES = [
     Damage("points without trace_index", COMPLETE, _h5(_no_trace_index)),
     Damage("points units missing", COMPLETE, _del_attr(f"{COMPLETE}/points", "units")),
     Damage("points units not JSON", COMPLETE, _set(f"{COMPLETE}/points", "units", "{'a")),
-    Damage("checksum attribute text", COMPLETE, _set(f"{COMPLETE}/points", "checksum", "x")),
+    Damage("row_checksum zeroed", COMPLETE, _h5(_zero_checksum)),
     Damage("traces missing", COMPLETE, _del(f"{COMPLETE}/traces/v"), False),
     Damage("run is a dataset", COMPLETE, _replace(COMPLETE, np.arange(2))),
     Damage("incomplete run: status an integer", INCOMPLETE, _set(INCOMPLETE, "status", 0)),

@@ -102,44 +102,62 @@ def test_killed_import_leaves_no_incomplete_run(tmp_path):
         assert "lost+found" in a.h5
 
 
-def test_checksum_is_the_crc_of_the_rows_and_catches_a_flipped_byte(tmp_path):
+def _checksum_by_hand(row: bytes) -> int:
+    """The layout's row checksum, from its definition in docs/archive-layout.md."""
+    words = [int.from_bytes(row[i:i + 8], "little") for i in range(0, len(row) - 8, 8)]
+    weights = [((j + 1) * 0x9E3779B97F4A7C15 % 2**64) | 1 for j in range(len(words))]
+    return sum(w * x for w, x in zip(weights, words)) % 2**64
+
+
+def test_row_checksums_match_the_layout_and_catch_a_flipped_byte(tmp_path):
     path = tmp_path / "a.h5"
     with store.open(path, "a") as a:
         H.write_complete_run(a, n=5)
     with h5py.File(path, "r") as f:
-        ds = f["runs/run-0001/points"]
-        n, crc = (int(x) for x in ds.attrs["checksum"])
-        assert n == 5 and crc == zlib.crc32(ds[()].tobytes())   # independent recomputation
+        rows = f["runs/run-0001/points"][()]
+        assert rows.dtype.names[-1] == "row_checksum"
+        for row in rows:
+            assert int(row["row_checksum"]) == _checksum_by_hand(row.tobytes())
     with store.open(path) as a:
-        assert a.run("run-0001").verify().state == "ok"
+        run = a.run("run-0001")
+        assert run.verify().state == "ok" and "row_checksum" not in run.points.columns
     H._flip_points("/runs/run-0001")(path)
     for command in (["show", str(path)], ["check", str(path)], ["export", str(path), "--csv",
                                                                  str(tmp_path / "c")]):
         rc, _, err, _ = H.run_cli(command)
-        assert rc == 2 and "/runs/run-0001/points" in err and "checksum" in err, (command, err)
+        assert rc == 2 and "/runs/run-0001/points" in err and "row_checksum" in err, (command,
+                                                                                       err)
 
 
 def test_archive_without_checksums_still_reads(tmp_path):
-    """An archive written before checksums: read as before, `check` says "no checksum"."""
+    """An archive written before row checksums: read and resumed as before; `check` says
+    "no checksum", not damage."""
     path = tmp_path / "old.h5"
     with store.open(path, "a") as a:
         H.write_complete_run(a, n=3)
-    with h5py.File(path, "r+") as f:
-        for key in ("checksum", "checksum_kind"):
-            del f["runs/run-0001/points"].attrs[key]
+    with h5py.File(path, "r+") as f:   # the points table as an older labrig wrote it
+        old = f["runs/run-0001/points"]
+        names = [n for n in old.dtype.names if n != "row_checksum"]
+        dtype = np.dtype([(n, old.dtype[n]) for n in names])
+        rows, units = old[()], old.attrs["units"]
+        del f["runs/run-0001/points"]
+        new = f["runs/run-0001"].create_dataset("points", shape=(3,), maxshape=(None,),
+                                                chunks=(64,), dtype=dtype)
+        for n in names:
+            new[n] = rows[n]
+        new.attrs["units"] = units
+        f["runs/run-0001"].attrs["status"] = "aborted"
     with store.open(path) as a:
         assert a.run("run-0001").points["preload_n"].tolist() == [1.0, 2.0, 3.0]
     rc, out, _, _ = H.run_cli(["check", str(path)])
     assert rc == 0 and "no checksum /runs/run-0001/points" in out
-    # resuming the run (aborted here) adds the checksum over every row
-    with h5py.File(path, "r+") as f:
-        f["runs/run-0001"].attrs["status"] = "aborted"
     with store.open(path, "a") as a:
         w = a.resume("run-0001")
         w.add_point(H.preload_row(3))
         w.finish("complete")
     with store.open(path) as a:
-        assert a.run("run-0001").verify().state == "ok"
+        run = a.run("run-0001")
+        assert run.verify().state == "no checksum" and run.n_points == 4
 
 
 def test_killed_point_then_resume_verifies(tmp_path):

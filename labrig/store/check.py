@@ -94,14 +94,14 @@ def _check_run(run: Run) -> list[Finding]:
         out.append(Finding(pts_path, "damaged", verdict.detail))
     elif verdict.state != "ok":
         out.append(Finding(pts_path, verdict.state, verdict.detail))
-    with reading(run._group, pts_path):
-        tix = run._points_ds().fields(L.TRACE_INDEX)[()]
-    unwritten = np.flatnonzero(tix == L.UNWRITTEN)
-    if unwritten.size and (final or unwritten[0] != tix.size - 1):
-        out.append(Finding(pts_path, "damaged", f"{unwritten.size} unwritten row(s) (first "
-                           f"{int(unwritten[0])}) in a {status} run"))
+    scan = verdict.scan
+    assert scan is not None
+    unwritten = scan.unwritten
+    if unwritten and (final or unwritten[0] != scan.n_rows - 1):
+        out.append(Finding(pts_path, "damaged", f"{len(unwritten)} unwritten row(s) (first "
+                           f"{unwritten[0]}) in a {status} run"))
     channels = run.trace_channels
-    n_traces = int(tix[tix >= 0].max()) + 1 if np.any(tix >= 0) else 0
+    n_traces = scan.max_trace + 1
     if n_traces:
         if not channels:
             out.append(Finding(pts_path, "damaged", "points refer to traces, the run has none"))
@@ -113,7 +113,8 @@ def _check_run(run: Run) -> list[Finding]:
                 if ds.shape[0] < n_traces:
                     raise ValueError(f"{ds.shape[0]} trace rows, points refer to {n_traces}")
     if status == "incomplete":
-        out.append(Finding(path, "incomplete", f"{run.n_points} points; `labrig run --resume` "
+        n_points = unwritten[0] if unwritten else scan.n_rows
+        out.append(Finding(path, "incomplete", f"{n_points} points; `labrig run --resume` "
                                                "continues it"))
     return out
 

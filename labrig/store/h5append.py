@@ -17,6 +17,8 @@ from __future__ import annotations
 import h5py
 import numpy as np
 
+from labrig.store.checksum import checksum_weights
+
 
 def _unfiltered(ds: h5py.Dataset) -> bool:
     return (ds.compression is None and not ds.shuffle and not ds.fletcher32
@@ -44,10 +46,13 @@ def _same_layout(ds: h5py.Dataset, dtype: np.dtype) -> bool:
 class TableAppender:
     """Appends records to a 1-D chunked table (structured numpy dtype)."""
 
-    def __init__(self, dataset: h5py.Dataset):
+    def __init__(self, dataset: h5py.Dataset, checksum_field: str | None = None):
+        """``checksum_field``: the last field, set to the row's checksum
+        (:func:`labrig.store.checksum.rows_checksum`) as each row is appended."""
         self.dataset = dataset
         self._id = dataset.id
         self.dtype = np.dtype(dataset.dtype)
+        self._checksum_field = checksum_field
         self._chunk = int(dataset.chunks[0])
         self._direct = _unfiltered(dataset) and _same_layout(dataset, self.dtype)
         self._fill = np.zeros((), dtype=self.dtype)
@@ -55,7 +60,12 @@ class TableAppender:
         self._buffer = np.empty(self._chunk, dtype=self.dtype)
         self._mtype = h5py.h5t.py_create(self.dtype)
         self._mspace = h5py.h5s.create_simple((1,))
-        self._last = 0
+        if checksum_field is not None:   # views of the buffer: the words and the field
+            size = self.dtype.itemsize
+            self._words = self._buffer.view(np.uint8).reshape(self._chunk, size)[
+                :, :size - 8].view("<u8")
+            self._sums = self._buffer[checksum_field]
+            self._weights = checksum_weights(self._words.shape[1])
         self._load()
 
     def _load(self) -> None:
@@ -81,6 +91,8 @@ class TableAppender:
         if k == 0:
             self._buffer[:] = self._fill
         self._buffer[k] = record
+        if self._checksum_field is not None:
+            self._sums[k] = np.dot(self._words[k], self._weights)   # wraps mod 2**64
         self._id.set_extent((n + 1,))
         if self._direct:
             self._id.write_direct_chunk((n - k,), self._buffer)
@@ -89,12 +101,7 @@ class TableAppender:
             fspace.select_hyperslab((n,), (1,))
             self._id.write(self._mspace, fspace, self._buffer[k:k + 1], mtype=self._mtype)
         self._n = n + 1
-        self._last = k
         return n
-
-    def last_bytes(self) -> bytes:
-        """The raw bytes of the row :meth:`append` wrote last."""
-        return self._buffer[self._last:self._last + 1].tobytes()
 
 
 class RowAppender:

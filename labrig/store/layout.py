@@ -31,7 +31,9 @@ TRACE_N = "trace_n_samples"
 #: When the point was recorded: seconds since 1970-01-01T00:00:00 UTC (Unix time), float64,
 #: before ``trace_index``. Archives written before it was added have no such field.
 TIMESTAMP = "timestamp_s"
-LINK_FIELDS = (TIMESTAMP, TRACE_INDEX, TRACE_T0, TRACE_DT, TRACE_N)
+#: The row's checksum, last field of ``points`` (see :data:`CHECKSUM_MULTIPLIER`).
+ROW_CHECKSUM = "row_checksum"
+LINK_FIELDS = (TIMESTAMP, TRACE_INDEX, TRACE_T0, TRACE_DT, TRACE_N, ROW_CHECKSUM)
 
 STATUSES = ("complete", "aborted", "failed", "incomplete")
 FINAL_STATUSES = ("complete", "aborted", "failed")
@@ -63,9 +65,9 @@ STAGING_GROUP = ".staging"
 LOST_GROUP = "lost+found"
 LOST_ATTRS = ("lost_original_path", "lost_reason", "lost_moved_utc")
 
-#: Attribute of ``points``: int64 ``[n_rows, crc32]``, the CRC-32 (zlib) of the raw bytes of
-#: rows ``0 .. n_rows - 1`` (the table's compound type, little-endian, packed), rewritten at each
-#: flush. Archives written before it was added have none ("no checksum").
-CHECKSUM = "checksum"
-CHECKSUM_KIND = "checksum_kind"
-CHECKSUM_KIND_VALUE = "crc32 of rows 0..n_rows-1 (raw little-endian row bytes)"
+#: Last field of ``points`` (uint64): the row's checksum, written with the row (so in the same
+#: flush, at no extra cost): ``sum_j w_j x_j mod 2**64`` over the row's other bytes read as
+#: little-endian uint64 words ``x_j`` (j = 0, 1, ...), with the odd weights
+#: ``w_j = ((j + 1) * 0x9E3779B97F4A7C15 mod 2**64) | 1``: any change confined to one word (a
+#: flipped bit or byte) changes it. Archives written before it was added have none.
+CHECKSUM_MULTIPLIER = 0x9E3779B97F4A7C15

@@ -251,7 +251,9 @@ class Run:
     def points(self) -> pd.DataFrame:
         """One row per point; ``df.attrs["units"]`` maps each column to its unit."""
         df = pd.DataFrame(self._table())
-        df.attrs["units"] = self.units
+        if L.ROW_CHECKSUM in df.columns:   # the store's own check, not data
+            df = df.drop(columns=L.ROW_CHECKSUM)
+        df.attrs["units"] = {c: u for c, u in self.units.items() if c != L.ROW_CHECKSUM}
         return df
 
     # --- traces -------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 
 from labrig.store import layout as L
-from labrig.store.checksum import PointsChecksum
+from labrig.store.checksum import has_checksum, rows_checksum
 from labrig.store.faults import write_step
 from labrig.store.h5append import RowAppender, TableAppender
 from labrig.store.jsonattr import check_text, from_json, to_json
@@ -27,7 +27,7 @@ def points_dtype(columns: list[str], with_traces: bool) -> np.dtype:
     fields = [(c, "<f8") for c in columns] + [(L.TIMESTAMP, "<f8"), (L.TRACE_INDEX, "<i8")]
     if with_traces:
         fields += [(L.TRACE_T0, "<f8"), (L.TRACE_DT, "<f8"), (L.TRACE_N, "<i8")]
-    return np.dtype(fields)
+    return np.dtype(fields + [(L.ROW_CHECKSUM, "<u8")])
 
 
 def _check_name(name: Any, field: str, reserved: tuple[str, ...]) -> str:
@@ -117,6 +117,8 @@ def create_run(runs: h5py.Group, name: str, protocol: str, parameters: Mapping[s
     if chans is not None:
         fill_values += [math.nan, math.nan, 0]
         units.update({L.TRACE_T0: "s", L.TRACE_DT: "s", L.TRACE_N: ""})
+    fill_values.append(0)
+    units[L.ROW_CHECKSUM] = ""
     fill = np.array(tuple(fill_values), dtype=dtype)
     chunk_rows = max(64, L.TABLE_CHUNK_BYTES // dtype.itemsize)
     pts = group.create_dataset(L.POINTS, shape=(0,), maxshape=(None,), dtype=dtype,
@@ -153,7 +155,8 @@ class RunWriter:
         self._col_index = {c: i for i, c in enumerate(self._column_order)}
         self._nan_row = [math.nan] * len(self._column_order)
         self._has_timestamp = L.TIMESTAMP in pts.dtype.names   # not in older archives
-        self._points = TableAppender(pts)
+        self._checked = has_checksum(pts)   # not in older archives
+        self._points = TableAppender(pts, L.ROW_CHECKSUM if self._checked else None)
         tg = group.get(L.TRACES_GROUP)
         self._tg = tg
         self.trace_channels: dict[str, str] | None = (
@@ -166,8 +169,6 @@ class RunWriter:
         self.finished = False
         if resume:
             self._prepare_resume()
-        n_rows = self._points.n_rows
-        self._checksum = PointsChecksum(pts, n_rows, crc=0 if n_rows == 0 else None)
         tix = self._trace_index()
         self.n_points: int = int(tix.size)
         self.n_traces: int = int((tix >= 0).sum())
@@ -235,7 +236,10 @@ class RunWriter:
         if n:
             rows = old_ds[()]
             for c in names:
-                data[c] = rows[c]
+                if c != L.ROW_CHECKSUM:
+                    data[c] = rows[c]
+            if L.ROW_CHECKSUM in names:
+                data[L.ROW_CHECKSUM] = rows_checksum(data)
         write_step(f"add columns to {self.name}")
         tmp_name, old_name = L.POINTS + ".new", L.POINTS + ".old"
         if tmp_name in self._group:
@@ -265,9 +269,8 @@ class RunWriter:
         self.columns.update(new)
         self._col_index = {c: i for i, c in enumerate(self._column_order)}
         self._nan_row = [math.nan] * len(self._column_order)
-        self._points = TableAppender(self._group[L.POINTS])
-        self._checksum = PointsChecksum(self._group[L.POINTS], self._points.n_rows)
-        self._file.flush()
+        self._points = TableAppender(self._group[L.POINTS],
+                                     L.ROW_CHECKSUM if self._checked else None)
 
     # --- points -------------------------------------------------------------------------
     def _check_open(self) -> None:
@@ -383,8 +386,9 @@ class RunWriter:
             row.append(L.NO_TRACE)
             if self.trace_channels is not None:
                 row += [math.nan, math.nan, 0]
+        if self._checked:
+            row.append(0)   # the row's checksum, set by the appender
         index = self._points.append(tuple(row))   # the point's row commits the point
-        self._checksum.add(self._points.last_bytes())
         self._file.flush()
         self.n_points = index + 1
         if trace is not None:
