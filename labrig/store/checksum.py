@@ -31,7 +31,7 @@ def rows_checksum(rows: np.ndarray) -> np.ndarray:
 
 
 def has_checksum(ds: h5py.Dataset) -> bool:
-    names = ds.dtype.names or ()
+    names = list(ds.dtype.names or [])
     return bool(names) and names[-1] == L.ROW_CHECKSUM and ds.dtype.itemsize % 8 == 0
 
 
