@@ -237,6 +237,20 @@ def test_second_writer_never_touches_the_bench(command, locked_archive, tmp_path
     assert "labrig.wire." not in wire
 
 
+def test_api_run_refused_before_the_engine_touches_the_bench(locked_archive, tmp_path):
+    import labrig
+    from labrig import wirelog
+    from labrig.errors import ArchiveLocked
+
+    log = tmp_path / "wire.log"
+    with labrig.open_bench(sim=True) as bench:
+        with wirelog.record(log):
+            with pytest.raises(ArchiveLocked):
+                labrig.run("preload", bench, out=locked_archive, progress=False)
+    wire = log.read_text() if log.exists() else ""
+    assert "labrig.wire." not in wire
+
+
 def test_connect_observation_sees_a_run_that_is_not_locked_out(tmp_path, monkeypatch):
     """Positive control of the test above: unlocked, the run connects (bytes on the wire)."""
     import labrig.bench
