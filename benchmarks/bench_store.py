@@ -6,12 +6,12 @@ Workloads (each point flushed before the next, as a run does):
     (one resizable dataset per column and one for the trace; resize + write + flush per point);
   * scalar: 20,000 points of 6 scalars only, vs the same two baselines.
 Goals: traced labrig within 3x of raw per point and faster than naive h5py; scalar labrig
->= 10,000 points/s; the points checksum (each row's ``row_checksum``, computed as the row is appended)
-costs <= 10 % of the traced-point write time, measured against the same writer with its
-computation switched off; ``labrig check`` of a 120 MB
-archive (1e6 points of 12 columns) in < 3 s, shown against reading the file's bytes and
-CRC-ing them (the least a verification can do). Also shown (no goal): the trace compression options on noisy and on
-quantized (ADC-like, compressible) traces, with the file size relative to the raw bytes.
+>= 10,000 points/s; the points checksum (each row's ``row_checksum``, computed as the row is
+appended) costs <= 10 % of the traced-point write time, measured against the same writer with
+that computation switched off (interleaved runs); ``labrig check`` of a 120 MB archive (1e6
+points of 12 columns) in < 3 s, shown against reading the file's bytes and CRC-ing them (the
+least a verification can do). Also shown (no goal): the trace compression options on noisy and
+on quantized (ADC-like, compressible) traces, with the file size relative to the raw bytes.
 Each case is timed ``repeats`` times in a fresh file; the best time is reported.
 """
 

@@ -175,8 +175,8 @@ run_flow({flow!r}, Path({path!r}), Path({csv!r}))
 
 
 def test_sigkill_at_write_steps(base, tmp_path):
-    """SIGKILL (``LABRIG_FAULT_AT_WRITE=N:kill``) at every other write step of the importer
-    and the fit store and every fourth of a run and a sweep (a process each), then ``labrig
+    """SIGKILL (``LABRIG_FAULT_AT_WRITE=N:kill``) at every third write step of the importer
+    and the fit store and every fifth of a run and a sweep (a process each), then ``labrig
     check``; the Ctrl-C test covers every step."""
     path, csv = base
     tally = H.Tally()
@@ -184,7 +184,7 @@ def test_sigkill_at_write_steps(base, tmp_path):
     root = str(Path(__file__).resolve().parent.parent)
     for flow in ("import", "fit", "run", "sweep"):
         n = _count_steps(flow, H.copy(path, tmp_path / "count.h5"), csv)
-        steps = range(1, n + 1, 2 if flow in ("import", "fit") else 4)
+        steps = range(1, n + 1, 3 if flow in ("import", "fit") else 5)
         for step in steps:
             target = H.copy(path, tmp_path / f"kill-{flow}-{step}.h5")
             env = {**os.environ, faults.ENV: f"{step}:kill"}

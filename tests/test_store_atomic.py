@@ -321,3 +321,18 @@ def test_json_listing_names_half_built_and_damage(tmp_path):
     assert rc == 2 and listing["half_built"] == ["/.staging/runs/run-0002"]
     assert listing["damaged"][0]["path"] == "/runs/run-0001.attrs['status']"
     assert "damaged archive" not in out and err.startswith("labrig: error:")
+
+
+def test_resume_refuses_points_that_fail_their_checksum(tmp_path):
+    from labrig.errors import ArchiveDamaged
+
+    path = tmp_path / "a.h5"
+    with store.open(path, "a") as a:
+        w = a.new_run("preload", {}, mode="bench", columns=H.PRELOAD_COLUMNS)
+        for i in range(3):
+            w.add_point(H.preload_row(i))
+    H._flip_points("/runs/run-0001")(path)
+    with store.open(path, "a") as a:
+        with pytest.raises(ArchiveDamaged, match=r"/runs/run-0001/points: 1 of 3 rows"):
+            a.resume("run-0001")
+        assert a.run("run-0001").status == "incomplete"   # nothing was changed

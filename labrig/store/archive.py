@@ -194,7 +194,13 @@ class Archive:
         """Reopen an ``incomplete``, ``aborted`` or ``failed`` run to append more points; its
         status goes back to ``incomplete`` (rows a crash left half-written are dropped first)."""
         self._require_writable()
-        return RunWriter(self.run(run_name)._group, resume=True)
+        run = self.run(run_name)
+        verdict = run.verify()
+        if verdict.damaged:   # more points after damaged ones would pretend a sound run
+            from labrig.store.damage import fail
+
+            raise fail(run._group, f"{run._path}/{L.POINTS}", verdict.detail)
+        return RunWriter(run._group, resume=True)
 
     # --- fits ---------------------------------------------------------------------------
     def write_fit(self, name: str, result: Mapping[str, Any], runs_used: list[str],

@@ -28,7 +28,8 @@ def _parse() -> None:
 
 
 def write_step(label: str) -> None:
-    """One write step named ``label``; fails it when the hook or ``LABRIG_FAULT_AT_WRITE`` says so."""
+    """One write step named ``label``; fails it when the hook or ``LABRIG_FAULT_AT_WRITE``
+    says so."""
     if hook is not None:
         hook(label)
     if _state["at"] is None:
