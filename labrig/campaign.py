@@ -9,6 +9,7 @@ protocol run, so an interrupted campaign leaves complete runs and one resumable 
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from dataclasses import dataclass, field
@@ -97,19 +98,15 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     store.check_writable(out)
-    lock = store.locked(out)
-    archive = lock.__enter__()  # the archive's lock before any instrument is touched
+    held = contextlib.ExitStack()   # on leaving: the bench closed, then the lock released
     try:
+        archive = held.enter_context(store.locked(out))  # the lock before any instrument
         bench = connect(bench_file, sim=sim, seed=seed)
-    except BaseException:
-        lock.__exit__(None, None, None)
-        raise
-    try:
+        held.callback(bench.close)
         for proto in protocols:  # every drive level against the bench's limits, nothing written
             proto.check_bench(bench)
     except BaseException:
-        bench.close()
-        lock.__exit__(None, None, None)
+        held.close()
         raise
     wall: dict[str, float] = {"connect": time.monotonic() - t_start}
     planned = {p.name: protocol_total(p) or 1 for p in protocols}
@@ -129,10 +126,7 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
             if results[-1].status != "complete":
                 break
     finally:
-        try:
-            bench.close()
-        finally:
-            lock.__exit__(None, None, None)
+        held.close()
     result = CampaignResult(out, results, wall_s=wall)
     if fit and all(r.status == "complete" for r in results):
         t = time.monotonic()

@@ -106,6 +106,7 @@ def _check(spec: SweepSpec, archive: store.Archive, resume: bool) -> None:
     """``ValueError`` if the group exists without ``resume``, or was made from another spec."""
     h5 = archive.h5
     if spec.name in SW.sweep_names(h5):
+        SW.sweep_summary(h5, spec.name)   # damage at its HDF5 path, before anything is written
         g = h5[SW.SWEEPS_GROUP][spec.name]
         if not resume:
             raise ValueError(f"{archive.path}: sweeps/{spec.name} exists (status "
