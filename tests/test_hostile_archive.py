@@ -53,6 +53,7 @@ def _commands(f: Path, work: Path, csv: Path) -> dict[str, tuple[list[str], set[
     }
 
 
+@pytest.mark.timeout(900)   # about a minute alone; more on a shared machine
 def test_damaged_archive_matrix(base, tmp_path):
     path, csv = base
     tally, repair = H.Tally(), H.Tally()
@@ -132,6 +133,7 @@ def _after_fault(path: Path, base_points: dict[str, bytes], tally: H.Tally, what
     tally.add(outcome or "clean", f"{what}: {err.strip()[-300:]}")
 
 
+@pytest.mark.timeout(900)   # about a minute alone; more on a shared machine
 def test_ctrl_c_at_every_write_step(base, tmp_path):
     path, csv = base
     tally = H.Tally()
@@ -174,6 +176,7 @@ run_flow({flow!r}, Path({path!r}), Path({csv!r}))
 """
 
 
+@pytest.mark.timeout(900)   # about a minute alone; more on a shared machine
 def test_sigkill_at_write_steps(base, tmp_path):
     """SIGKILL (``LABRIG_FAULT_AT_WRITE=N:kill``) at every third write step of the importer
     and the fit store and every fifth of a run and a sweep (a process each), then ``labrig
