@@ -104,24 +104,22 @@ class Archive:
     @property
     def runs(self) -> list[Run]:
         """Every run, in name (= creation) order."""
-        names = self.run_names
-        g = self._file[L.RUNS_GROUP]
-        out = []
-        for n in names:
-            with reading(self.path, f"/{L.RUNS_GROUP}/{n}"):
-                obj = g[n]
-            if not isinstance(obj, h5py.Group):
-                from labrig.store.damage import fail
+        return [self._run_at(n) for n in self.run_names]
 
-                raise fail(obj, obj.name, "not a group (a run is a group)")
-            out.append(Run(obj))
-        return out
+    def _run_at(self, name: str) -> Run:
+        with reading(self.path, f"/{L.RUNS_GROUP}/{name}"):
+            obj = self._file[L.RUNS_GROUP][name]
+        if not isinstance(obj, h5py.Group):
+            from labrig.store.damage import fail
+
+            raise fail(obj, obj.name, "not a group (a run is a group)")
+        return Run(obj)
 
     def run(self, name: str) -> Run:
         if name not in self.run_names:
             raise ValueError(f"no run {name!r} in {self.path}; runs: "
                              f"{', '.join(self.run_names) or '(none)'}")
-        return next(r for r in self.runs if r.name == name)
+        return self._run_at(name)
 
     def __iter__(self) -> Iterator[Run]:
         return iter(self.runs)
