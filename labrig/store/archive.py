@@ -17,7 +17,7 @@ from labrig.store.damage import reading
 from labrig.store.fits import read_fits, write_fit
 from labrig.store.provenance import LABRIG_VERSION, utc_now_iso
 from labrig.store.run import Run
-from labrig.store.writer import RunWriter, create_run
+from labrig.store.writer import RunWriter, _repair_column_upgrade, create_run
 
 MODES_OPEN = ("r", "a")
 
@@ -193,6 +193,7 @@ class Archive:
         status goes back to ``incomplete`` (rows a crash left half-written are dropped first)."""
         self._require_writable()
         run = self.run(run_name)
+        _repair_column_upgrade(run._group)   # a crash inside add_columns, undone first
         verdict = run.verify()
         if verdict.damaged:   # more points after damaged ones would pretend a sound run
             from labrig.store.damage import fail
