@@ -9,6 +9,7 @@ protocol run, so an interrupted campaign leaves complete runs and one resumable 
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from dataclasses import dataclass, field
@@ -165,13 +166,16 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
     protocols = [cls.from_values(overrides.get(cls.name)) for cls in classes]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    store.check_writable(out)  # before any instrument is touched
-    bench = connect(bench_file, sim=sim, seed=seed)
+    store.check_writable(out)
+    held = contextlib.ExitStack()   # on leaving: the bench closed, then the lock released
     try:
+        archive = held.enter_context(store.locked(out))  # the lock before any instrument
+        bench = connect(bench_file, sim=sim, seed=seed)
+        held.callback(bench.close)
         for proto in protocols:  # every drive level against the bench's limits, nothing written
             proto.check_bench(bench)
     except BaseException:
-        bench.close()
+        held.close()
         raise
     wall: dict[str, float] = {"connect": time.monotonic() - t_start}
     planned = {p.name: protocol_total(p) or 1 for p in protocols}
@@ -190,16 +194,15 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
         observers.append(obs)
     results: list[RunResult] = []
     try:
-        with store.open(out, "a") as archive:
-            engine = RunEngine(bench, archive, observers=observers, progress=False)
-            for proto in protocols:
-                t = time.monotonic()
-                results.append(engine.run(proto))
-                wall[proto.name] = time.monotonic() - t
-                if results[-1].status != "complete":
-                    break
+        engine = RunEngine(bench, archive, observers=observers, progress=False)
+        for proto in protocols:
+            t = time.monotonic()
+            results.append(engine.run(proto))
+            wall[proto.name] = time.monotonic() - t
+            if results[-1].status != "complete":
+                break
     finally:
-        bench.close()
+        held.close()
     result = CampaignResult(out, results, wall_s=wall)
     if fit and all(r.status == "complete" for r in results):
         t = time.monotonic()

@@ -31,7 +31,9 @@ TRACE_N = "trace_n_samples"
 #: When the point was recorded: seconds since 1970-01-01T00:00:00 UTC (Unix time), float64,
 #: before ``trace_index``. Archives written before it was added have no such field.
 TIMESTAMP = "timestamp_s"
-LINK_FIELDS = (TIMESTAMP, TRACE_INDEX, TRACE_T0, TRACE_DT, TRACE_N)
+#: The row's checksum, last field of ``points`` (see :data:`CHECKSUM_MULTIPLIER`).
+ROW_CHECKSUM = "row_checksum"
+LINK_FIELDS = (TIMESTAMP, TRACE_INDEX, TRACE_T0, TRACE_DT, TRACE_N, ROW_CHECKSUM)
 
 STATUSES = ("complete", "aborted", "failed", "incomplete")
 FINAL_STATUSES = ("complete", "aborted", "failed")
@@ -54,3 +56,18 @@ MAX_TEXT_ATTR_BYTES = 60_000
 #: Target size of one chunk of the ``points`` and ``timebase`` tables (each flush rewrites the
 #: chunk being filled, so it is kept small).
 TABLE_CHUNK_BYTES = 16_384
+
+#: Hidden root group where a fit, an imported run or a sweep's metadata is built; it is moved to
+#: its place (``/.staging/runs/run-0003`` -> ``/runs/run-0003``) in one step when complete.
+STAGING_GROUP = ".staging"
+#: Root group where ``labrig check --repair`` (and a writer re-using a half-built name) moves
+#: damaged or half-built parts, each with the attributes of :data:`LOST_ATTRS`; never deleted.
+LOST_GROUP = "lost+found"
+LOST_ATTRS = ("lost_original_path", "lost_reason", "lost_moved_utc")
+
+#: Last field of ``points`` (uint64): the row's checksum, written with the row (so in the same
+#: flush, at no extra cost): ``sum_j w_j x_j mod 2**64`` over the row's other bytes read as
+#: little-endian uint64 words ``x_j`` (j = 0, 1, ...), with the odd weights
+#: ``w_j = ((j + 1) * 0x9E3779B97F4A7C15 mod 2**64) | 1``: any change confined to one word (a
+#: flipped bit or byte) changes it. Archives written before it was added have none.
+CHECKSUM_MULTIPLIER = 0x9E3779B97F4A7C15

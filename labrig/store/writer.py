@@ -13,6 +13,8 @@ import h5py
 import numpy as np
 
 from labrig.store import layout as L
+from labrig.store.checksum import has_checksum, rows_checksum
+from labrig.store.faults import write_step
 from labrig.store.h5append import RowAppender, TableAppender
 from labrig.store.jsonattr import check_text, from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
@@ -25,7 +27,7 @@ def points_dtype(columns: list[str], with_traces: bool) -> np.dtype:
     fields = [(c, "<f8") for c in columns] + [(L.TIMESTAMP, "<f8"), (L.TRACE_INDEX, "<i8")]
     if with_traces:
         fields += [(L.TRACE_T0, "<f8"), (L.TRACE_DT, "<f8"), (L.TRACE_N, "<i8")]
-    return np.dtype(fields)
+    return np.dtype(fields + [(L.ROW_CHECKSUM, "<u8")])
 
 
 def _check_name(name: Any, field: str, reserved: tuple[str, ...]) -> str:
@@ -106,6 +108,7 @@ def create_run(runs: h5py.Group, name: str, protocol: str, parameters: Mapping[s
     }
     if source is not None:
         attrs["source"] = to_json(dict(source), "source")
+    write_step(f"create run {name}")
     group = runs.create_group(name)
     group.attrs.update(attrs)
     dtype = points_dtype(list(cols), chans is not None)
@@ -114,6 +117,8 @@ def create_run(runs: h5py.Group, name: str, protocol: str, parameters: Mapping[s
     if chans is not None:
         fill_values += [math.nan, math.nan, 0]
         units.update({L.TRACE_T0: "s", L.TRACE_DT: "s", L.TRACE_N: ""})
+    fill_values.append(0)
+    units[L.ROW_CHECKSUM] = ""
     fill = np.array(tuple(fill_values), dtype=dtype)
     chunk_rows = max(64, L.TABLE_CHUNK_BYTES // dtype.itemsize)
     pts = group.create_dataset(L.POINTS, shape=(0,), maxshape=(None,), dtype=dtype,
@@ -134,8 +139,11 @@ class RunWriter:
     leaves every acknowledged point readable.
     """
 
-    def __init__(self, group: h5py.Group, *, resume: bool = False):
+    def __init__(self, group: h5py.Group, *, resume: bool = False,
+                 publish_to: str | None = None):
+        """``publish_to``: the group (``runs``) a staged run is moved to when it finishes."""
         self._group = group
+        self._publish_to = publish_to
         self._file = group.file
         self.name: str = group.name.rsplit("/", 1)[-1]
         if resume:
@@ -147,7 +155,8 @@ class RunWriter:
         self._col_index = {c: i for i, c in enumerate(self._column_order)}
         self._nan_row = [math.nan] * len(self._column_order)
         self._has_timestamp = L.TIMESTAMP in pts.dtype.names   # not in older archives
-        self._points = TableAppender(pts)
+        self._checked = has_checksum(pts)   # not in older archives
+        self._points = TableAppender(pts, L.ROW_CHECKSUM if self._checked else None)
         tg = group.get(L.TRACES_GROUP)
         self._tg = tg
         self.trace_channels: dict[str, str] | None = (
@@ -178,6 +187,7 @@ class RunWriter:
         tix = self._trace_index()
         bad = np.flatnonzero(tix == L.UNWRITTEN)
         n_points = int(bad[0]) if bad.size else int(tix.size)
+        write_step(f"resume {self.name}")
         self._points.truncate(n_points)
         n_traces = int((tix[:n_points] >= 0).sum())
         for app in self._channels.values():
@@ -226,7 +236,11 @@ class RunWriter:
         if n:
             rows = old_ds[()]
             for c in names:
-                data[c] = rows[c]
+                if c != L.ROW_CHECKSUM:
+                    data[c] = rows[c]
+            if L.ROW_CHECKSUM in names:
+                data[L.ROW_CHECKSUM] = rows_checksum(data)
+        write_step(f"add columns to {self.name}")
         tmp_name, old_name = L.POINTS + ".new", L.POINTS + ".old"
         if tmp_name in self._group:
             del self._group[tmp_name]
@@ -255,7 +269,8 @@ class RunWriter:
         self.columns.update(new)
         self._col_index = {c: i for i, c in enumerate(self._column_order)}
         self._nan_row = [math.nan] * len(self._column_order)
-        self._points = TableAppender(self._group[L.POINTS])
+        self._points = TableAppender(self._group[L.POINTS],
+                                     L.ROW_CHECKSUM if self._checked else None)
 
     # --- points -------------------------------------------------------------------------
     def _check_open(self) -> None:
@@ -349,6 +364,7 @@ class RunWriter:
         """
         self._check_open()
         row = self._scalar_row(values)
+        write_step(f"point {self.n_points} of {self.name}")
         if self._has_timestamp:
             row.append(time.time() if timestamp_s is None else
                        _finite(timestamp_s, "timestamp_s", "a finite Unix time in s"))
@@ -370,6 +386,8 @@ class RunWriter:
             row.append(L.NO_TRACE)
             if self.trace_channels is not None:
                 row += [math.nan, math.nan, 0]
+        if self._checked:
+            row.append(0)   # the row's checksum, set by the appender
         index = self._points.append(tuple(row))   # the point's row commits the point
         self._file.flush()
         self.n_points = index + 1
@@ -382,7 +400,9 @@ class RunWriter:
         """Store the protocol's derived results (e.g. the stall force) as the run's ``summary``
         attribute (JSON), and flush."""
         self._check_open()
-        self._group.attrs["summary"] = to_json(dict(summary), "summary")
+        text = to_json(dict(summary), "summary")
+        write_step(f"summary of {self.name}")
+        self._group.attrs["summary"] = text
         self._file.flush()
 
     def add_wire_log(self, text: str) -> None:
@@ -391,6 +411,7 @@ class RunWriter:
         self._check_open()
         if not isinstance(text, str):
             raise ValueError(f"wire log must be text, got {type(text).__name__}")
+        write_step(f"wire log of {self.name}")
         old = self._group.get(L.WIRE_LOG)
         sessions = 1
         if old is not None:
@@ -420,6 +441,7 @@ class RunWriter:
         if len(raw) > L.MAX_TEXT_ATTR_BYTES:
             tb = "[...truncated]\n" + raw[-(L.MAX_TEXT_ATTR_BYTES - 100):].decode(
                 "utf-8", errors="ignore")
+        write_step(f"finish {self.name}")
         self._group.attrs["ended_utc"] = utc_now_iso()
         self._group.attrs["traceback"] = tb
         self._group.attrs["status"] = status
@@ -427,6 +449,11 @@ class RunWriter:
 
         write_nexus(self._group)
         self._file.flush()
+        if self._publish_to is not None:
+            from labrig.store.staging import publish
+
+            publish(self._file, self._group, self._publish_to)
+            self._publish_to = None
         self.finished = True
 
     def __repr__(self) -> str:

@@ -106,6 +106,7 @@ def _check(spec: SweepSpec, archive: store.Archive, resume: bool) -> None:
     """``ValueError`` if the group exists without ``resume``, or was made from another spec."""
     h5 = archive.h5
     if spec.name in SW.sweep_names(h5):
+        SW.sweep_summary(h5, spec.name)   # damage at its HDF5 path, before anything is written
         g = h5[SW.SWEEPS_GROUP][spec.name]
         if not resume:
             raise ValueError(f"{archive.path}: sweeps/{spec.name} exists (status "
@@ -162,9 +163,7 @@ def _prepare(spec: SweepSpec, archive: store.Archive, resume: bool) -> tuple[SW.
         attrs={"spec_text": spec.text, "spec_source": spec.source,
                "sampling": spec.sampling, "grid_shape": list(spec.grid_shape),
                "motor": spec.motor, "base_motor": spec.base_motor, "fixed": spec.fixed,
-               "sim": spec.sim})
-    h5[SW.SWEEPS_GROUP][spec.name].attrs["spec_identity"] = spec.identity()
-    h5.flush()
+               "sim": spec.sim}, text_attrs={"spec_identity": spec.identity()})
     return SW.SweepWriter(h5[SW.SWEEPS_GROUP][spec.name], session=0), 0
 
 
