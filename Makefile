@@ -14,16 +14,15 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# mypy cannot see setuptools' package-dir mapping (instruments/ -> labrig.instruments, ...), so
-# typecheck lays the installed package out as a throwaway tree of symlinks and checks it as one
-# package; the configuration is [tool.mypy] in pyproject.toml.
+# mypy cannot follow setuptools' package-dir mapping (instruments/ -> labrig.instruments, ...),
+# so typecheck installs a plain copy of the package, as a user gets it, into build/typecheck/
+# (offline: the venv's setuptools builds it) and checks that one package; the configuration is
+# [tool.mypy] in pyproject.toml. Messages name the copy: build/typecheck/labrig/instruments/x.py
+# is instruments/x.py.
 TC := build/typecheck
 typecheck: $(STAMP)
-	rm -rf $(TC)/labrig && mkdir -p $(TC)/labrig
-	for entry in labrig/*; do ln -s ../../../$$entry $(TC)/labrig/; done
-	ln -s ../../../instruments $(TC)/labrig/instruments
-	ln -s ../../../protocols $(TC)/labrig/protocols
-	ln -s ../../../data $(TC)/labrig/data
+	rm -rf $(TC)/labrig $(TC)/labrig-*.dist-info $(TC)/bin && mkdir -p $(TC)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation --no-compile --target $(TC) .
 	cd $(TC) && $(abspath $(BIN))/python -m mypy --config-file $(CURDIR)/pyproject.toml -p labrig
 
 test: typecheck

@@ -1,0 +1,1 @@
+"""The live view's page (package data: ``index.html``, ``live.js``)."""
