@@ -47,7 +47,8 @@ def test_summary_reports_the_measured_targets(summary):
 
 def test_no_narrow_fast_window_between_the_summary_preloads():
     """On a 0.25-N grid over 2-7 N the curve still peaks near 4 N at about 2.5 mm/s (stage-4
-    candidates of docs/bench-preset.md met the 1-N targets with a 5 mm/s spike at 3.25 N)."""
+    candidates of docs/research/bench-preset.md met the 1-N targets with a 5 mm/s spike at
+    3.25 N)."""
     pre = np.arange(2.0, 7.01, 0.25)
     v = simulate.speed_vs_preload(BENCH, DRIVE, pre).mean_velocity_m_s
     assert v.max() <= 3.0e-3
@@ -148,14 +149,15 @@ def test_contact_margin_must_be_non_negative(campaign, capsys):
 
 def test_the_preset_is_the_best_candidate_of_the_sweep_that_found_it():
     """data/sweeps/bench-search-foot.toml scored by tools/bench_search.py gave
-    docs/bench-search-foot.csv; its best row is the preset (the other fields are `paper`'s)."""
+    docs/research/bench-search-foot.csv; its best row is the preset (the other fields are
+    `paper`'s)."""
     import csv
     import tomllib
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
     spec = tomllib.loads((root / "data/sweeps/bench-search-foot.toml").read_text())
-    with (root / "docs/bench-search-foot.csv").open() as fh:
+    with (root / "docs/research/bench-search-foot.csv").open() as fh:
         rows = sorted(csv.DictReader(fh), key=lambda r: float(r["score"]))
     searched = [k for k in spec["inputs"] if k != "preload_n"]
     assert len(rows) == np.prod([len(spec["inputs"][k]["values"]) for k in searched])

@@ -4,9 +4,9 @@ rail friction, contact damping, foot mass, lateral stroke, assembly errors), eac
 (Fig. 18: fastest ~2.5 mm/s near 4 N, slower below 2.5 N, ~0 above 10 N; Fig. 20: stall
 ~0.5 N at 4 N) with the converged simulator. The grids: data/sweeps/bench-search*.toml (any
 motor field may be an input, e.g. tilt_rad in bench-search-tilt.toml); bench-search-foot.toml
-found `bench` (docs/bench-preset.md).
+found `bench` (docs/research/bench-preset.md).
 
-Usage: .venv/bin/python tools/bench_search.py [--spec SPEC] [--out docs/bench-search.csv]
+Usage: .venv/bin/python tools/bench_search.py [--spec SPEC] [--out docs/research/bench-search.csv]
 (SPEC in the `labrig sweep` format; its [inputs] are explicit `values` lists.)
 """
 
