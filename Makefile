@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: test typecheck demo bench clean venv
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
@@ -16,12 +16,13 @@ venv: $(STAMP)
 
 # mypy cannot follow setuptools' package-dir mapping (instruments/ -> labrig.instruments, ...),
 # so typecheck installs a plain copy of the package, as a user gets it, into build/typecheck/
-# (offline: the venv's setuptools builds it) and checks that one package; the configuration is
+# (offline: the venv's setuptools builds it; build/lib goes first, or a module deleted from the
+# tree would linger in the copy) and checks that one package; the configuration is
 # [tool.mypy] in pyproject.toml. Messages name the copy: build/typecheck/labrig/instruments/x.py
 # is instruments/x.py.
 TC := build/typecheck
 typecheck: $(STAMP)
-	rm -rf $(TC)/labrig $(TC)/labrig-*.dist-info $(TC)/bin && mkdir -p $(TC)
+	rm -rf $(TC)/labrig $(TC)/labrig-*.dist-info $(TC)/bin build/lib build/bdist.* && mkdir -p $(TC)
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation --no-compile --target $(TC) .
 	cd $(TC) && $(abspath $(BIN))/python -m mypy --config-file $(CURDIR)/pyproject.toml -p labrig
 

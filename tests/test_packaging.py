@@ -5,6 +5,7 @@ the build warns about nothing (e.g. a data directory left out of the package lis
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -28,10 +29,17 @@ def _tracked(directory: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    # built from the tracked files alone, as from a fresh clone (an in-tree build/lib would
+    # carry modules deleted since into the wheel)
+    source = tmp_path_factory.mktemp("source")
+    for rel in _tracked("."):
+        if (ROOT / rel).is_file():
+            (source / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, source / rel)
     target = tmp_path_factory.mktemp("install")
     proc = subprocess.run([sys.executable, "-m", "pip", "install", "-v", "--no-deps",
                            "--no-build-isolation", "--no-compile", "--target", str(target),
-                           str(ROOT)], capture_output=True, text=True)
+                           str(source)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return target, proc.stdout + proc.stderr
 
