@@ -1,7 +1,7 @@
 """The high-voltage amplifier and the piezo drive chain generator -> amplifier -> stacks.
 
 Device: the paper's two-channel HV amplifier is not named and has no remote interface
-(/work/shared/instruments.md, "High-voltage amplifier"): it is a fixed-gain analog stage known
+(docs/instruments.md, "High-voltage amplifier"): it is a fixed-gain analog stage known
 only from the bench file (gain, output range, current limit, bandwidth, stack capacitance).
 :class:`HVAmplifier` therefore talks to nothing; its behaviour under load (current limit,
 roll-off, clipping) is simulated by ``labrig.physics.amplifier``, not here.

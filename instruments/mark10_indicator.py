@@ -5,7 +5,7 @@ accuracy of 0.1 N" (preload adjustment, Fig. 17); neither the sensor's vendor no
 identified in public sources, so labrig speaks the Mark-10 command set, "Gauge Control Language 2":
 Mark-10 Series 5 User's Guide §9.8 "Command Set / GCL2" (same in Omega DFG55 User's Guide §9.6)
 and Series 4 User's Guide §9.1.3-9.1.4 "Data Communication / Command Responses". See
-/work/shared/instruments.md, "LC1015 load cell and its indicator".
+docs/instruments.md, "LC1015 load cell and its indicator".
 
 Confirmed in those manuals:
   * commands end in CR or CR LF (the LF is ignored); replies end in CR LF;

@@ -4,7 +4,7 @@ The controller's RS-232 port (115200 8N1, LF both ways) sets the decoder ranges 
 status; the velocity (and displacement) signal leaves it as an analog voltage that an
 oscilloscope digitizes (see :mod:`labrig.instruments.vibrometer`). Commands from Polytec's
 "RS-232 Interface Commands: OFV-5000 User Manual" as used in public lab code, see
-/work/shared/instruments.md, "Laser vibrometer".
+docs/instruments.md, "Laser vibrometer".
 
 Confirmed (public code): ``Get,VeloDec,0,Range`` -> ``125mm/s/V``; ``Set,VeloDec,0,Range,5mm/s/V``
 (no reply); ``Get,VeloDec,0,MaxFreq`` -> e.g. ``20MHz`` or ``Not Available``;

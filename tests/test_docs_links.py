@@ -74,3 +74,15 @@ def test_physics_citations_name_existing_sections():
                 if n and n not in sections:
                     bad.append(f"{rel}: §{n}")
     assert bad == []
+
+
+def test_nothing_cites_files_outside_the_repository():
+    """Modules, tests and docs cite docs/physics.md and docs/instruments.md, not the notes the
+    project started from, which are not in the repository."""
+    outside = re.compile(r"physics[\s-]+notes,?\s+(?:sections?|§)\s*\d|/work/" r"shared/"
+                         r"|shared/physics-notes\.md")
+    files = subprocess.run(["git", "ls-files", "*.py", "*.md", "*.toml"], cwd=ROOT, check=True,
+                           capture_output=True, text=True).stdout.split()
+    hits = [rel for rel in files
+            if outside.search((ROOT / rel).read_text(encoding="utf-8", errors="replace"))]
+    assert hits == []

@@ -1,6 +1,6 @@
 """Keysight 33522B: driver transcripts (bytes both ways), emulator behaviour, driver <-> emulator
 round trips, and the transcript helper itself. Expected bytes follow the 33500 series SCPI
-reference (/work/shared/instruments.md)."""
+reference (docs/instruments.md)."""
 
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ def test_gain_and_first_order_rolloff():
 
 
 def test_current_limit_matches_c_omega_v():
-    # instruments.md: 100 Vpp at 3.5 kHz into 1.5 uF draws about 1.6 A
+    # docs/instruments.md: 100 Vpp at 3.5 kHz into 1.5 uF draws about 1.6 A
     c, f, v = 1.5e-6, 3500.0, 50.0
     i_peak = c * 2 * math.pi * f * v
     assert i_peak == pytest.approx(1.65, abs=0.01)

@@ -1,7 +1,7 @@
 """Time-domain simulator (labrig.physics.simulate) against independent expectations: the
 closed-form cycle-averaged thrust (corrected Eq. 16), the linear frequency response (Eqs. 5-8),
 Coulomb sliding in closed form, damped eigenvalues, an adaptive scipy integration of the same
-equations, and the Fig. 18 trends of physics notes section 6."""
+equations, and the Fig. 18 trends of docs/physics.md §6."""
 
 from __future__ import annotations
 

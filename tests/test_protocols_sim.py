@@ -1,5 +1,5 @@
 """Each protocol on the simulated bench reproduces its figure's shape, checked from the stored
-archive (plain h5py-level data via labrig.store), against the targets of physics-notes section 7.
+archive (plain h5py-level data via labrig.store), against the targets of docs/physics.md §7.
 """
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Numerical trust in the time-domain simulator (issue 11 item 1, physics notes section 7):
+"""Numerical trust in the time-domain simulator (issue 11 item 1, docs/physics.md §7):
 halving the step and doubling the settling leave the mean velocity within 0.5 % in full contact
 and 2 % in contact loss; where the motion is erratic (window spread above 2 % of the mean) the
 two runs agree within two standard errors; a trajectory's result does not depend on the rest of

@@ -1,4 +1,4 @@
-"""The default ('paper') preset meets each row of the targets table, physics-notes section 7.
+"""The default ('paper') preset meets each row of the targets table, docs/physics.md §7.
 
 At 2.5 kHz, 100 Vpp with +50 V offset, preload 4 N unless the row says otherwise; computed with
 the model directly (the protocol tests check the same rows through the simulated bench)."""

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.timeout(60)
 
 
 class ForceGauge(Emulator):
-    """Mark-10 style: requests end in CR or CRLF, replies in CRLF (instruments.md)."""
+    """Mark-10 style: requests end in CR or CRLF, replies in CRLF (docs/instruments.md)."""
 
     model = "force gauge"
     request_terminators = (b"\r\n", b"\r")

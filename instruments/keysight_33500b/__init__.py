@@ -5,7 +5,7 @@ Device: Keysight 33500B series (33522B: 2 channels, 30 MHz sine). Commands from 
 subsystem (FUNCtion, FREQuency, FREQuency:COUPle, VOLTage, VOLTage:OFFSet, VOLTage:UNIT,
 VOLTage:LIMit, PHASe, PHASe:SYNChronize, BURSt, APPLy), OUTPut subsystem (OUTPut, OUTPut:LOAD),
 TRIGger:SOURce, UNIT:ANGLe, the IEEE-488.2 common commands (*IDN?, *RST, *CLS, *TRG) and
-SYSTem:ERRor?; wire facts as collected in /work/shared/instruments.md (LF both ways; socket port
+SYSTem:ERRor?; wire facts as collected in docs/instruments.md (LF both ways; socket port
 5025; numeric replies ``+1.000000000000000E+03``; ``OUTPn?`` -> ``0``/``1``; ``OUTPn:LOAD? ``
 -> ``+9.9E+37`` for INF).
 

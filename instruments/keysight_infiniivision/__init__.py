@@ -1,7 +1,7 @@
 """Keysight InfiniiVision oscilloscope (e.g. DSOX3024T): driver and emulator.
 
 Commands from the InfiniiVision 3000T X-Series Programmer's Guide (``:TIMebase``, ``:CHANnel<n>``,
-``:DIGitize``, ``:WAVeform`` subsystems); see also /work/shared/instruments.md, "Laser vibrometer".
+``:DIGitize``, ``:WAVeform`` subsystems); see also docs/instruments.md, "Laser vibrometer".
 
 Confirmed (manual, public example code): ``:TIM:SCAL``, ``:TIM:POS``, ``:CHANn:SCAL``,
 ``:CHANn:OFFS``, ``:CHANn:COUP``, ``:DIG [CHANn,...]``, ``:WAV:SOUR CHANn``, ``:WAV:FORM WORD``,

@@ -8,7 +8,7 @@ Sources: *DG1000Z Programming Guide* (Rigol), chapter 2 "Command System" (pages 
 the public manual mirrors, e.g. manualsdir.com "RIGOL DG1000Z Series" pp. 2-19, 2-56, 2-83);
 DG1000Z data sheet (ranges); public drivers read for command strings and reply formats: QCoDeS
 ``qcodes.instrument_drivers.rigol.Rigol_DG1062`` (DG1000Z series), ``instrulink``
-``RigolDG1022Z``; /work/shared/instruments.md.
+``RigolDG1022Z``; docs/instruments.md.
 
 Confirmed: interfaces USB-TMC and LAN (raw SCPI socket on TCP port 5555, VISA
 ``TCPIP0::<ip>::5555::SOCKET``; or VXI-11); LF terminated; ``*IDN?`` -> ``Rigol

@@ -1,7 +1,7 @@
 """The mover's quadrature encoder through a US Digital QSB (USB serial, hex-ASCII registers).
 
 Real device: US Digital QSB-D/-M/-S USB quadrature interface, "QSB Command List" (document
-version 1.28, 5/5/2021) and US Digital's Linux example programs; see /work/shared/instruments.md,
+version 1.28, 5/5/2021) and US Digital's Linux example programs; see docs/instruments.md,
 "Mover encoder - US Digital QSB".
 
 Confirmed (command list as used by public code: TMT's QSBLinearEncoderReader, US Digital examples):
@@ -19,7 +19,7 @@ Confirmed (command list as used by public code: TMT's QSBLinearEncoderReader, US
   * timestamp and interval unit 1/512 s = 1.953125 ms (the notes' "1.95 ms"); interval 0 is the
     fastest rate; the counter and the timestamp are 32-bit and wrap.
 
-Checked and corrected: instruments.md says ``W030B`` = up, 4X, modulo-N and ``W030C`` = 1X.
+Checked and corrected: docs/instruments.md says ``W030B`` = up, 4X, modulo-N and ``W030C`` = 1X.
 Those are the comments of US Digital's examples, and they cannot both hold under one bit layout
 (0x0B and 0x0C differ in both the low and the next two bits). Under the LS7366R MDR0 layout the
 QSB mirrors, bits 1:0 select the quadrature (00 clock/direction, 01 1X, 10 2X, 11 4X) and bits 3:2

@@ -1,4 +1,4 @@
-"""Model fitting: the motor model fitted to an archive's runs (physics notes section 8).
+"""Model fitting: the motor model fitted to an archive's runs (docs/physics.md §8).
 
 >>> from labrig.fit import fit_archive
 >>> result = fit_archive("campaign.h5")          # doctest: +SKIP

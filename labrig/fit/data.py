@@ -1,6 +1,6 @@
 """The fit's input: runs picked from an archive and turned into plain point tables (SI units).
 
-Two kinds of data enter the fit (physics notes section 8); a protocol says which its runs give
+Two kinds of data enter the fit (docs/physics.md §8); a protocol says which its runs give
 by its ``fit_role`` (:mod:`labrig.run.protocol`):
 
 * **amplitude** points (``fit_role = "amplitude"``, e.g. ``amplitude_frequency``): the foot's

@@ -1,4 +1,4 @@
-"""The fit's procedure (physics notes section 8): :func:`fit_data`.
+"""The fit's procedure (docs/physics.md §8): :func:`fit_data`.
 
 1. nominal start: the known motor (``--motor``, default the bench file's) supplies every fixed
    parameter and the start values; a simulated run's stored truth is used only to score the

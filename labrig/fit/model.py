@@ -1,4 +1,4 @@
-"""Forward models of the fit and its parametrisation (physics notes sections 2-8; SI units).
+"""Forward models of the fit and its parametrisation (docs/physics.md §2-8; SI units).
 
 Fitted coordinates ``u`` (what the optimiser moves), all O(1) and zero at the nominal values:
 one per row of :data:`labrig.fit.parameters.PARAMETERS` (``ln(value / nominal)`` for a log

@@ -1,4 +1,4 @@
-"""The fit parameters, each declared once (physics notes section 8; SI units).
+"""The fit parameters, each declared once (docs/physics.md §8; SI units).
 
 :data:`PARAMETERS` is the one table the fit derives everything about a parameter from: the
 coordinate vector and its transform, the bounds of the local fit and of the global search, the

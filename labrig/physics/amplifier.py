@@ -1,4 +1,4 @@
-"""Fixed-gain high-voltage amplifier driving a capacitive piezo stack (instruments.md,
+"""Fixed-gain high-voltage amplifier driving a capacitive piezo stack (docs/instruments.md,
 "High-voltage amplifier"; not in the paper, which does not name its amplifier).
 
 The stage, in order: gain; first-order bandwidth roll-off (AC only, DC passes at full gain);

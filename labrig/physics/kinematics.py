@@ -1,4 +1,4 @@
-"""Drive kinematics of the flexible drive end (paper Eqs. 1-2, physics notes section 1).
+"""Drive kinematics of the flexible drive end (paper Eqs. 1-2, docs/physics.md §1).
 
 Two quasi-static piezo stacks (non-resonant: displacement ``delta_i = d * u_i`` whatever the
 frequency) push the flexible obtuse angle of the drive foot. Eq. 1 maps them to the tip:

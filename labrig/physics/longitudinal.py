@@ -1,4 +1,4 @@
-"""Longitudinal two-mass model of the stator (paper Eqs. 5-10, physics notes section 2).
+"""Longitudinal two-mass model of the stator (paper Eqs. 5-10, docs/physics.md §2).
 
     M y'' + C y' + K y = F_y(t) [1, -1],   M = diag(m1, m2),
     K = [[k1 + k3, -k1], [-k1, k1 + k2]]

@@ -1,4 +1,4 @@
-"""Motor parameters (physics notes, sections 1-6) and named presets.
+"""Motor parameters (docs/physics.md §1-6) and named presets.
 
 Every field is SI; its unit is in the field name's suffix and in its ``unit`` metadata.
 Presets live as TOML files in ``data/motors/`` (installed as ``labrig.data``); a TOML file may

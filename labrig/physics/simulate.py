@@ -1,6 +1,6 @@
 """Time-domain simulation of tip, contact and mover: batched, compiled, fixed step.
 
-The model (physics notes sections 2-6; all SI). ``y`` is measured from the static equilibrium
+The model (docs/physics.md §2-6; all SI). ``y`` is measured from the static equilibrium
 under the mean preload ``F0``, positive compressing the contact; only AC parts of the drive enter
 (the DC offsets and the mean lumped force shift the static equilibrium, absorbed in ``F0``).
 

@@ -1,4 +1,4 @@
-"""The measured-bench targets of a motor (physics notes section 7; paper Figs. 18-20) from the
+"""The measured-bench targets of a motor (docs/physics.md §7; paper Figs. 18-20) from the
 time-domain simulator: fastest no-load speed over preload and where, speed and hung-weight
 stall at 4 N, residual speed at >= 10 N, longitudinal resonance and flatness over 2.2-3.5 kHz.
 All SI (speeds m/s, forces N, frequencies Hz)."""

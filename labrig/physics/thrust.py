@@ -1,4 +1,4 @@
-"""Cycle-averaged thrust of the friction drive (paper Eqs. 11-16, physics notes sections 3-4).
+"""Cycle-averaged thrust of the friction drive (paper Eqs. 11-16, docs/physics.md §3-4).
 
 Over one drive cycle ``theta = wt`` the tip moves laterally at ``W sin(theta)``, ``W = w x_P``,
 and presses on the mover with the unilateral normal force ``N = max(F0 + dF sin(theta), 0)``
