@@ -1,0 +1,1 @@
+"""Example lab files (data/examples/): hand-made, read by labrig import."""
