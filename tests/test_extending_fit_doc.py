@@ -19,5 +19,6 @@ def test_add_a_fit_parameter_example_runs():
         namespace: dict = {}
         exec(compile(code, str(DOC), "exec"), namespace)
         # the example's table and options carry the new row
-        assert "tangential_stiffness_n_per_m" in [q.name for q in namespace["table"]]
-        assert namespace["options"].parameters[-1].unit == "N/m"
+        assert "contact_damping_n_s_per_m" in [q.name for q in namespace["table"]]
+        assert namespace["options"].parameters[-1].unit == "N s/m"
+        assert namespace["options"].parameters[-1].role == "term"
