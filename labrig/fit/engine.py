@@ -326,6 +326,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             "correlation_all_free": corr_a, "covariance": covp_c,
             "fitted_coordinates": ", ".join(
                 f"{'ln ' if q.transform == 'log' else ''}{q.name}" for q in par.table)}
+    info["closed_form_domain"] = _closed_form_note(par.motor(u), vt)
     info["wall_time_s"] = time.perf_counter() - t_start
     return FitResult(names=names, parameters=params, correlation=corr_c, chi2=st["chi2"],
                      reduced_chi2=st["red"], n_data=st["n_data"], n_free=st["n_free"],
@@ -333,6 +334,23 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
                      runs_used=list(data.runs_used), motor_source=data.motor_source,
                      model_version=MODEL_VERSION, warnings=warnings, info=info,
                      failures=failures)
+
+
+def _closed_form_note(p: Any, velocity: Any) -> dict[str, Any]:
+    """Whether the closed form (corrected Eq. 16) would apply to the fitted motor at the
+    velocity data's median preload and drive (:func:`labrig.physics.closed_form_domain`); the
+    fit's model is the time domain everywhere, so this only tells the reader whether the
+    closed form may stand in for it."""
+    from labrig.physics.closed_form_domain import closed_form_domain
+    from labrig.fit.model import drive_for
+
+    if len(velocity) == 0:
+        return {}
+    row = velocity.iloc[int(np.argsort(velocity["preload_n"].to_numpy())[len(velocity) // 2])]
+    drive = drive_for(row["frequency_hz"], row["vpp_v"], row["offset_v"], 1)
+    preload = float(row["preload_n"])
+    return {"preload_n": preload, "frequency_hz": float(row["frequency_hz"]),
+            **closed_form_domain(p.at_preload(preload), drive, preload).to_dict()}
 
 
 def _truth_values(data: FitData, par: Parametrisation) -> dict[str, float]:

@@ -263,6 +263,13 @@ class FitResult:
             lines.append("correlations |r| >= 0.5 (held parameters excluded): " + ", ".join(strong))
         lines.append(f"runs: {', '.join(self.runs_used)}; motor: {self.motor_source}; "
                      f"model: {self.model_version}")
+        cf = self.info.get("closed_form_domain") or {}
+        if cf:
+            where = (f"at {cf['preload_n']:.3g} N, {cf['frequency_hz']:.4g} Hz")
+            lines.append("model: time domain at every point; the closed form (corrected Eq. 16) "
+                         + (f"would apply to the fitted motor {where}" if cf.get("applies") else
+                            f"would not apply to the fitted motor {where}: "
+                            + "; ".join(cf.get("reasons", []))))
         lines += self.format_ladder()
         lines += self.format_misfit()
         for a in self.info.get("advice", []):
