@@ -275,6 +275,7 @@ def _fit_section(ctx: PageContext) -> str:
                    + "".join(f"<li>{escape(str(w))}</li>" for w in warns) + "</ul>")
     else:
         out.append("<p class=\"ok\">No warnings: every parameter is identified.</p>")
+    out.append(_ladder_section(info))
     out.append("<h3>Correlation matrix</h3>" + _correlation(ctx))
     out.append(_residual_summary(ctx))
     meta = [("runs used", ", ".join(map(str, fit.get("runs_used") or res.get("runs_used") or []))),
@@ -287,6 +288,54 @@ def _fit_section(ctx: PageContext) -> str:
     out.append("<table class=\"meta\">" + "".join(
         f"<tr><th>{escape(k)}</th><td>{escape(str(v))}</td></tr>" for k, v in meta if v)
         + "</table>")
+    return "\n".join(out)
+
+
+def _ladder_section(info: dict) -> str:
+    """The model ladder (chi2, points, free parameters, BIC and its change per step, kept or
+    not), where the model misses, the fit's advice and whether the closed form applies."""
+    out = []
+    steps = info.get("ladder") or []
+    if steps:
+        rows = []
+        for q in steps:
+            verdict = ("base model" if q.get("term") == "base" else
+                       "kept" if q.get("kept") else "not kept")
+            note = f" ({q['note']})" if q.get("note") else ""
+            rows.append("<tr>" + "".join(f"<td>{escape(str(c))}</td>" for c in (
+                q.get("term"), format_number(_f(q.get("chi2")), 5), q.get("n_data"),
+                q.get("n_free"), format_number(_f(q.get("bic")), 5),
+                format_number(_f(q.get("delta_bic")), 3),
+                format_number(_f(q.get("predicted_delta_chi2")), 3))) +
+                f"<td>{escape(verdict + note)}</td></tr>")
+        kept = ", ".join(info.get("terms_kept") or []) or "none"
+        out.append("<h3>Model ladder</h3><p>The terms a real bench adds, each freed in turn and "
+                   "kept when it lowers BIC = χ² + k ln n by at least 2 (docs/physics.md, terms "
+                   f"a real bench adds). Terms kept: <b>{escape(kept)}</b>.</p>"
+                   "<table><tr><th>step</th><th>χ²</th><th>n</th><th>k</th><th>BIC</th>"
+                   "<th>ΔBIC</th><th>screen (predicted Δχ²)</th><th>verdict</th></tr>"
+                   + "".join(rows) + "</table>")
+    misses = info.get("residuals_by_range") or []
+    if misses:
+        rows = "".join(
+            f"<tr><td>{escape(str(r['run']))}</td><td>{escape(str(r['protocol']))}</td>"
+            f"<td>{escape(str(r['variable']))} {escape(str(r['range']))}</td>"
+            f"<td class=\"num\">{r['n']}</td>"
+            f"<td class=\"num\">{escape(format_number(_f(r['mean_normalized']), 3))}</td>"
+            f"<td class=\"num\">{100 * _f(r['chi2_share']):.0f} %</td></tr>" for r in misses)
+        out.append("<h3>Where the model misses</h3><table><tr><th>run</th><th>protocol</th>"
+                   "<th>range</th><th>points</th><th>mean (data − model)/σ</th>"
+                   "<th>share of χ²</th></tr>" + rows + "</table>")
+    advice = info.get("advice") or []
+    if advice:
+        out.append("<h3>What to do</h3><ul>" + "".join(f"<li>{escape(str(a))}</li>"
+                                                        for a in advice) + "</ul>")
+    cf = info.get("closed_form_domain") or {}
+    if cf:
+        why = "; ".join(cf.get("reasons") or [])
+        out.append("<p>Model: the time domain at every point. The closed form (corrected Eq. 16) "
+                   + ("would apply to the fitted motor." if cf.get("applies") else
+                      f"would not apply to the fitted motor: {escape(why)}.") + "</p>")
     return "\n".join(out)
 
 
@@ -306,8 +355,14 @@ def _mode_cell(r: RunData) -> str:
     src = r.source if isinstance(r.source, dict) else {}
     if r.mode != "imported" or not src.get("file"):
         return f"<td>{escape(r.mode)}</td>"
+    sigma = []
+    for field, how in (src.get("sigma") or {}).items():
+        if isinstance(how, dict) and how.get("method") not in (None, "none"):
+            given = f" {how['given']}" if how.get("given") else ""
+            sigma.append(f"{how.get('of', field)}: {how['method']}{given}")
+    note = f"; σ {escape(', '.join(sigma))}" if sigma else ""
     return (f'<td class="imported" title="sha256 {escape(str(src.get("sha256", "")))}">imported'
-            f' from <code>{escape(str(src["file"]))}</code></td>')
+            f' from <code>{escape(str(src["file"]))}</code>{note}</td>')
 
 
 def _runs_section(ctx: PageContext) -> str:
