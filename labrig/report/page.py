@@ -317,7 +317,7 @@ def _ladder_section(info: dict) -> str:
                    + "".join(rows) + "</table>")
     misses = info.get("residuals_by_range") or []
     if misses:
-        rows = "".join(
+        cells = "".join(
             f"<tr><td>{escape(str(r['run']))}</td><td>{escape(str(r['protocol']))}</td>"
             f"<td>{escape(str(r['variable']))} {escape(str(r['range']))}</td>"
             f"<td class=\"num\">{r['n']}</td>"
@@ -325,7 +325,7 @@ def _ladder_section(info: dict) -> str:
             f"<td class=\"num\">{100 * _f(r['chi2_share']):.0f} %</td></tr>" for r in misses)
         out.append("<h3>Where the model misses</h3><table><tr><th>run</th><th>protocol</th>"
                    "<th>range</th><th>points</th><th>mean (data − model)/σ</th>"
-                   "<th>share of χ²</th></tr>" + rows + "</table>")
+                   "<th>share of χ²</th></tr>" + cells + "</table>")
     advice = info.get("advice") or []
     if advice:
         out.append("<h3>What to do</h3><ul>" + "".join(f"<li>{escape(str(a))}</li>"
