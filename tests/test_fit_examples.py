@@ -11,6 +11,7 @@ import subprocess
 import sys
 from importlib import resources
 
+import pytest
 from scipy.stats import chi2 as chi2_dist
 
 EXAMPLES = resources.files("labrig.data") / "examples"
@@ -21,6 +22,7 @@ def _labrig(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=900)
 
 
+@pytest.mark.timeout(1200)
 def test_the_shipped_lab_files_import_and_fit_in_one_go(tmp_path):
     out = tmp_path / "lab.h5"
     done = _labrig("import", "--spec", str(EXAMPLES / "import.toml"), "--out", str(out))

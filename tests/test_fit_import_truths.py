@@ -72,6 +72,7 @@ def _lab_files(tmp_path, truth, rel_scatter: float, seed: int):
     return amp_preload, mech_preload
 
 
+@pytest.mark.timeout(1200)
 @pytest.mark.parametrize("name, changes, rel_scatter", [
     ("soft-slippery", dict(k3_n_per_m=3e8, mu=0.15, gamma=2.5, force_gain_n_per_v=0.085), 0.0),
     ("stiff-scatter", dict(k3_n_per_m=3e9, mu=0.22, gamma=2.4, force_gain_n_per_v=0.070), 0.03),

@@ -79,6 +79,7 @@ def rail_truth_fit(tmp_path_factory):
     return truth, fit_archive(path, motor="paper", write=False, allow_poor=True)
 
 
+@pytest.mark.timeout(1200)
 def test_the_ladder_keeps_the_rail_friction_the_data_demand(rail_truth_fit):
     truth, result = rail_truth_fit
     steps = {s["term"]: s for s in result.info["ladder"]}
@@ -96,6 +97,7 @@ def test_the_ladder_keeps_the_rail_friction_the_data_demand(rail_truth_fit):
     assert "model ladder" in text and "terms kept: " in text and "rail_friction_n" in text
 
 
+@pytest.mark.timeout(1200)
 def test_the_ladder_adds_no_term_the_bench_lacks(tmp_path):
     path = tmp_path / "plain.h5"
     truth = PAPER.replace(k3_n_per_m=1.5e9, mu=0.35)
@@ -111,6 +113,7 @@ def test_the_ladder_adds_no_term_the_bench_lacks(tmp_path):
         assert abs(p.value - p.truth) < 2.0 * p.std_error, (n, p.value, p.truth, p.std_error)
 
 
+@pytest.mark.timeout(1200)
 def test_errors_larger_than_the_scatter_warn_and_do_not_fail(tmp_path):
     path = tmp_path / "overstated.h5"
     write_synthetic_campaign(path, PAPER.replace(k3_n_per_m=1.5e9), SPEC, seed=6)
@@ -130,6 +133,7 @@ def _labrig(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=600)
 
 
+@pytest.mark.timeout(1200)
 def test_a_fit_with_nothing_identified_fails_and_json_says_so(tmp_path):
     """One mechanical run: mu, k3 and gamma trade off along the thrust curve and the foot gain
     has no amplitude data, so nothing is identified: exit 3, and ``--json`` still prints

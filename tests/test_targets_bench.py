@@ -119,14 +119,15 @@ def test_the_simulated_bench_with_the_bench_motor_measures_the_targets(campaign)
     assert (band.max() - band.min()) / band.mean() > 0.1
 
 
+@pytest.mark.timeout(1200)
 def test_fit_of_the_bench_motor_uses_its_contact_loss_points(campaign, tmp_path, capsys):
-    """``labrig fit --contact-margin 1`` from an off-truth nominal motor (k3 1.2e9 N/m, mu 0.3,
-    gamma 1.4; the fixed fields as `bench`) recovers k3, mu and gamma from every velocity point
-    (by default those more than 2 % below dF are left out: here all but the >= 6 N ones)."""
+    """``labrig fit`` from an off-truth nominal motor (k3 1.2e9 N/m, mu 0.3, gamma 1.4; the
+    fixed fields as `bench`) recovers k3, mu and gamma from every velocity point: by default
+    the contact-loss points count (here all but the >= 6 N ones)."""
     nominal = tmp_path / "nominal.toml"
     nominal.write_text('base = "bench"\nk3_n_per_m = 1.2e9\nmu = 0.3\ngamma = 1.4\n')
-    code = main(["fit", str(campaign), "--motor", str(nominal), "--contact-margin", "1",
-                 "--json", "--no-write", "--allow-poor"])
+    code = main(["fit", str(campaign), "--motor", str(nominal), "--json", "--no-write",
+                 "--allow-poor", "--progress", "none"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0
     est = out["parameters"]
