@@ -49,6 +49,7 @@ from labrig.fit.problem import Problem, amplitude_selection
 from labrig.fit.result import FitResult, ParameterEstimate
 from labrig.fit.search import global_search
 from labrig.fit.statistics import physical_errors, statistics
+from labrig.physics import simulate
 from labrig.fit.verdicts import chi2_low_note, fit_failures, parameter_reasons
 
 __all__ = ["FitOptions", "fit_data", "MODEL_VERSION", "REPORTED_NAMES", "INTEREST_NAMES"]
@@ -59,6 +60,9 @@ MODEL_VERSION = f"labrig {__version__} corrected-Eq16+time-domain"
 #: order of the reported parameters (from the parameter table)
 REPORTED_NAMES = reported_names()
 INTEREST_NAMES = tuple(p.name for p in PARAMETERS if p.role == "interest")
+#: relative tolerance of the simulator's error estimate of each velocity at the optimum (the
+#: residual table's ``model_error_m_s``; docs/physics-numerics.md)
+MODEL_ERROR_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -327,6 +331,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             "fitted_coordinates": ", ".join(
                 f"{'ln ' if q.transform == 'log' else ''}{q.name}" for q in par.table)}
     info["closed_form_domain"] = _closed_form_note(par.motor(u), vt)
+    info["model_error"] = _model_error_note(residuals)
     info["wall_time_s"] = time.perf_counter() - t_start
     return FitResult(names=names, parameters=params, correlation=corr_c, chi2=st["chi2"],
                      reduced_chi2=st["red"], n_data=st["n_data"], n_free=st["n_free"],
@@ -334,6 +339,22 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
                      runs_used=list(data.runs_used), motor_source=data.motor_source,
                      model_version=MODEL_VERSION, warnings=warnings, info=info,
                      failures=failures)
+
+
+def _model_error_note(residuals: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """The simulator's own error estimate of the used velocity points at the optimum: the
+    largest in m/s and as a fraction of the point's error, and how many exceed a third of
+    it (where the model's error would matter against the data's)."""
+    rows = [r for rs in residuals.values() for r in rs
+            if r.get("kind") == "velocity" and r.get("used") and math.isfinite(
+                r.get("model_error_m_s", math.nan))]
+    if not rows:
+        return {}
+    ratio = [r["model_error_m_s"] / r["sigma"] for r in rows if r["sigma"] > 0]
+    return {"max_m_s": max(r["model_error_m_s"] for r in rows),
+            "max_over_sigma": max(ratio) if ratio else math.nan,
+            "n_over_third_sigma": int(sum(x > 1 / 3 for x in ratio)), "n": len(rows),
+            "tolerance_relative": MODEL_ERROR_TOLERANCE}
 
 
 def _closed_form_note(p: Any, velocity: Any) -> dict[str, Any]:
@@ -349,8 +370,13 @@ def _closed_form_note(p: Any, velocity: Any) -> dict[str, Any]:
     row = velocity.iloc[int(np.argsort(velocity["preload_n"].to_numpy())[len(velocity) // 2])]
     drive = drive_for(row["frequency_hz"], row["vpp_v"], row["offset_v"], 1)
     preload = float(row["preload_n"])
+    from labrig.physics.summary import closed_form_agreement
+
+    q = p.at_preload(preload)
+    ss = simulate.steady_state(q, drive, [preload], error_tolerance=MODEL_ERROR_TOLERANCE)
     return {"preload_n": preload, "frequency_hz": float(row["frequency_hz"]),
-            **closed_form_domain(p.at_preload(preload), drive, preload).to_dict()}
+            **closed_form_domain(q, drive, preload).to_dict(),
+            "agreement": closed_form_agreement(q, drive, preload, ss)}
 
 
 def _truth_values(data: FitData, par: Parametrisation) -> dict[str, float]:
@@ -396,7 +422,8 @@ def _residual_table(data: FitData, problem: Problem, x, amp_reasons: dict, vel_r
     if len(vt):
         g = problem.groups
         v_read = g.velocities(p, problem.settings)[0]
-        _, c, spread = g.steady_states(p, problem.settings)
+        _, c, spread, model_err = g.steady_states(p, problem.settings,
+                                                  error_tolerance=MODEL_ERROR_TOLERANCE)
         ratio = g.contact_ratio(p)
         pos = {int(r): q for q, r in enumerate(problem.used)}
         dvdf, dvdl = problem.slopes
@@ -417,6 +444,7 @@ def _residual_table(data: FitData, problem: Problem, x, amp_reasons: dict, vel_r
                 "preload_n": float(row["preload_n"]), "load_n": float(row["load_n"]),
                 "direction": int(row["direction"]), "data": float(row["velocity_m_s"]),
                 "model": float(v_read[i]), "model_spread_m_s": float(spread[i]),
+                "model_error_m_s": float(model_err[i]),
                 "model_contact_fraction": float(c[i]),
                 "preload_over_contact_force_amplitude": float(ratio[i]), "sigma": s,
                 "normalized": float((row["velocity_m_s"] - v_read[i]) / s),

@@ -417,17 +417,25 @@ class VelocityGroups:
             out[idx] = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (half * period)
         return out
 
-    def steady_states(self, p: MotorParams, settings: SimSettings):
-        """``(mean_velocity_m_s, contact_fraction, spread_m_s)`` over the table from
-        :func:`labrig.physics.simulate.steady_state` (for the residual report)."""
+    def steady_states(self, p: MotorParams, settings: SimSettings,
+                      error_tolerance: float | None = None):
+        """``(mean_velocity_m_s, contact_fraction, spread_m_s, error_m_s)`` over the table from
+        :func:`labrig.physics.simulate.steady_state` (for the residual report); with
+        ``error_tolerance`` (relative) each velocity carries the simulator's own error estimate
+        (step by Richardson extrapolation, settling, standard error; docs/physics-numerics.md),
+        else ``error_m_s`` is NaN."""
         n = len(self.table)
-        v, c, s = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+        v, c, s, e = (np.full(n, np.nan) for _ in range(4))
         for g, (drive, idx) in enumerate(zip(self.drives, self.index)):
             ss = simulate.steady_state(p, drive, np.maximum(self.preload_n[idx], 0.0),
                                        self.load_n[idx], settle_cycles=settings.settle_cycles[g],
                                        measure_cycles=settings.measure_cycles or self.windows[g],
-                                       steps_per_cycle=settings.steps_per_cycle)
+                                       steps_per_cycle=settings.steps_per_cycle,
+                                       error_tolerance=error_tolerance,
+                                       max_refinements=0)  # the error at the fit's own step
             self.calls += 1
             self.trajectories += int(idx.size)
             v[idx], c[idx], s[idx] = ss.mean_velocity_m_s, ss.contact_fraction, ss.spread_m_s
-        return v, c, s
+            if ss.error_m_s is not None:
+                e[idx] = ss.error_m_s
+        return v, c, s, e

@@ -263,13 +263,24 @@ class FitResult:
             lines.append("correlations |r| >= 0.5 (held parameters excluded): " + ", ".join(strong))
         lines.append(f"runs: {', '.join(self.runs_used)}; motor: {self.motor_source}; "
                      f"model: {self.model_version}")
+        me = self.info.get("model_error") or {}
+        if me:
+            lines.append(f"model error (simulator's own estimate at the optimum): at most "
+                         f"{me['max_m_s'] * 1e3:.3g} mm/s, {me['max_over_sigma']:.2g} of a "
+                         f"point's error; {me['n_over_third_sigma']} of {me['n']} points above "
+                         "a third of it")
         cf = self.info.get("closed_form_domain") or {}
         if cf:
             where = (f"at {cf['preload_n']:.3g} N, {cf['frequency_hz']:.4g} Hz")
+            agree = cf.get("agreement") or {}
+            both = (f" (closed form {agree['closed_form_mm_s']:+.3f} mm/s, time domain "
+                    f"{agree['time_domain_mm_s']:+.3f} mm/s)" if agree else "")
             lines.append("model: time domain at every point; the closed form (corrected Eq. 16) "
                          + (f"would apply to the fitted motor {where}" if cf.get("applies") else
                             f"would not apply to the fitted motor {where}: "
-                            + "; ".join(cf.get("reasons", []))))
+                            + "; ".join(cf.get("reasons", []))) + both)
+            if agree.get("warning"):
+                lines.append(f"warning: {agree['warning']}")
         lines += self.format_ladder()
         lines += self.format_misfit()
         for a in self.info.get("advice", []):

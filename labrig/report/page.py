@@ -330,12 +330,27 @@ def _ladder_section(info: dict) -> str:
     if advice:
         out.append("<h3>What to do</h3><ul>" + "".join(f"<li>{escape(str(a))}</li>"
                                                         for a in advice) + "</ul>")
+    me = info.get("model_error") or {}
     cf = info.get("closed_form_domain") or {}
-    if cf:
+    if cf or me:
         why = "; ".join(cf.get("reasons") or [])
-        out.append("<p>Model: the time domain at every point. The closed form (corrected Eq. 16) "
-                   + ("would apply to the fitted motor." if cf.get("applies") else
-                      f"would not apply to the fitted motor: {escape(why)}.") + "</p>")
+        agree = cf.get("agreement") or {}
+        text = "Model: the time domain at every point"
+        if me:
+            text += (f"; its own error estimate at the optimum is at most "
+                     f"{1e3 * _f(me.get('max_m_s')):.3g} mm/s "
+                     f"({_f(me.get('max_over_sigma')):.2g} of a point's error)")
+        if cf:
+            text += (". The closed form (corrected Eq. 16) "
+                     + ("would apply to the fitted motor" if cf.get("applies") else
+                        f"would not apply to the fitted motor ({why})"))
+        if agree:
+            text += (f": {_f(agree.get('closed_form_mm_s')):+.3f} mm/s against the time "
+                     f"domain's {_f(agree.get('time_domain_mm_s')):+.3f} mm/s at "
+                     f"{_f(agree.get('preload_n')):.3g} N")
+        out.append(f"<p>{escape(text)}.</p>")
+        if agree.get("warning"):
+            out.append(f"<p class=\"warn\">{escape(str(agree['warning']))}</p>")
     return "\n".join(out)
 
 
