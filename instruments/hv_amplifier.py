@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Mapping
 
+from labrig.bench.registry import MAX_V
 from labrig.bench.registry import REQUIRED, DriverContext, InstrumentSpec, Key, register
 from labrig.instrument import InstrumentError
 from labrig.roles import FunctionGenerator, load_factor
@@ -303,17 +304,20 @@ class StackLimits:
 
 NUMBER = (int, float)
 AMPLIFIER_KEYS = {
-    "gain_v_per_v": Key(NUMBER, REQUIRED, "voltage gain", "V/V", lo=0, lo_open=True),
-    "output_min_v": Key(NUMBER, -20.0, "lowest output", "V"),
-    "output_max_v": Key(NUMBER, 150.0, "highest output", "V"),
-    "current_limit_a": Key(NUMBER, 1.0, "output current limit", "A", lo=0, lo_open=True),
-    "bandwidth_hz": Key(NUMBER, 100e3, "small-signal -3 dB bandwidth", "Hz", lo=0, lo_open=True),
+    "gain_v_per_v": Key(NUMBER, REQUIRED, "voltage gain", "V/V", lo=0, hi=1000.0, lo_open=True),
+    "output_min_v": Key(NUMBER, -20.0, "lowest output", "V", lo=-MAX_V, hi=MAX_V),
+    "output_max_v": Key(NUMBER, 150.0, "highest output", "V", lo=-MAX_V, hi=MAX_V),
+    "current_limit_a": Key(NUMBER, 1.0, "output current limit", "A", lo=0, hi=100.0, lo_open=True),
+    "bandwidth_hz": Key(NUMBER, 100e3, "small-signal -3 dB bandwidth", "Hz", lo=0, hi=1e8,
+                        lo_open=True),
     "load_capacitance_f": Key(NUMBER, 0.5e-6, "capacitance of each piezo stack", "F", lo=0,
-                              lo_open=True),
+                              hi=1e-3, lo_open=True),
 }
 STACK_KEYS = {
-    "voltage_min_v": Key(NUMBER, REQUIRED, "lowest safe stack voltage", "V"),
-    "voltage_max_v": Key(NUMBER, REQUIRED, "highest safe stack voltage", "V"),
+    "voltage_min_v": Key(NUMBER, REQUIRED, "lowest safe stack voltage", "V", lo=-MAX_V,
+                         hi=MAX_V),
+    "voltage_max_v": Key(NUMBER, REQUIRED, "highest safe stack voltage", "V", lo=-MAX_V,
+                         hi=MAX_V),
 }
 
 

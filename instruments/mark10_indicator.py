@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from labrig.bench.registry import MAX_BAUD, MAX_TIMEOUT_S
 from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
                                    InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
@@ -397,12 +398,13 @@ register(InstrumentSpec(
     title="load cell through a Mark-10-compatible force indicator (RS-232)",
     keys={
         "port": Key(str, REQUIRED, "serial port of the force indicator, or 'sim'"),
-        "baudrate": Key(int, Mark10Indicator.default_baud_rate, "baud rate", lo=1),
+        "baudrate": Key(int, Mark10Indicator.default_baud_rate, "baud rate", lo=1, hi=MAX_BAUD),
         "resolution_n": Key((int, float), DEFAULT_RESOLUTION_N, "simulation: display resolution",
-                            "N", lo=0, lo_open=True),
+                            "N", lo=0, hi=10.0, lo_open=True),
         "noise_n": Key((int, float), DEFAULT_NOISE_N, "simulation: reading noise, 1 sigma", "N",
-                       lo=0),
-        "timeout_s": Key((int, float), 1.0, "I/O timeout", "s", lo=0, lo_open=True),
+                       lo=0, hi=10.0),  # 10 N: half the largest preload a protocol sets
+        "timeout_s": Key((int, float), 1.0, "I/O timeout", "s", lo=0, hi=MAX_TIMEOUT_S,
+                         lo_open=True),
     },
     endpoints=(Endpoint("load_cell", "serial", "port", "baudrate"),),
     driver=_driver, emulator=_emulators, reading=lambda cell: f"{cell.force_n():.3f} N"))

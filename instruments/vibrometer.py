@@ -22,6 +22,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from labrig.bench.registry import MAX_BAUD, MAX_TIMEOUT_S
 from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
                                    InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
@@ -332,7 +333,7 @@ register(InstrumentSpec(
     title="Polytec OFV-5000 controller (RS-232) + Keysight InfiniiVision scope on its outputs",
     keys={
         "controller": Key(str, REQUIRED, "serial port of the Polytec OFV-5000, or 'sim'"),
-        "controller_baudrate": Key(int, 115200, "controller baud rate", lo=1),
+        "controller_baudrate": Key(int, 115200, "controller baud rate", lo=1, hi=MAX_BAUD),
         "scope": Key(str, REQUIRED, "VISA resource of the oscilloscope, or 'sim'"),
         "velocity_channel": Key(int, 1, "scope channel on the velocity output", lo=1, hi=4),
         "displacement_channel": Key(int, 2, "scope channel on the displacement output (0: none)",
@@ -348,10 +349,12 @@ register(InstrumentSpec(
                                 choices=tuple(REFERENCE_SIGNALS)),
         "reference_gain_v_per_v": Key((int, float), 0.01, "simulation: reference-channel volts per "
                                       "volt of the signal (the monitor's ratio; 1 for a tee)",
-                                      "V/V", lo=0, lo_open=True),
+                                      "V/V", lo=0, hi=10.0, lo_open=True),
         "velocity_range_mm_s_per_v": Key((int, float), 5.0, "simulation: decoder range at "
-                                         "power-on", "mm/s/V", lo=0, lo_open=True),
-        "timeout_s": Key((int, float), 5.0, "I/O timeout", "s", lo=0, lo_open=True),
+                                         "power-on", "mm/s/V", lo=0, hi=10000.0,
+                                         lo_open=True),
+        "timeout_s": Key((int, float), 5.0, "I/O timeout", "s", lo=0, hi=MAX_TIMEOUT_S,
+                         lo_open=True),
     },
     endpoints=(Endpoint("vibrometer_controller", "serial", "controller", "controller_baudrate"),
                Endpoint("scope", "visa", "scope")),

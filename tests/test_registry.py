@@ -60,7 +60,7 @@ def test_unknown_key_lists_the_models_keys_and_model():
 
 @pytest.mark.parametrize("old, new, message", [
     ("gain_v_per_v = 20.0", "gain_v_per_v = 0.0",
-     r"mine.toml: \[amplifier\] gain_v_per_v = 0.0 is outside the allowed range \(0, inf\) V/V"),
+     r"mine.toml: \[amplifier\] gain_v_per_v = 0.0 is outside the allowed range \(0, 1000\] V/V"),
     ("gain_v_per_v = 20.0", "gain_v_per_v = -20.0", r"\[amplifier\] gain_v_per_v = -20.0"),
     ("voltage_max_v = 120.0", "voltage_max_v = 200.0",
      r"mine.toml: \[stacks\] voltage_min_v..voltage_max_v = \[-20, 200\] V is outside "

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from labrig.bench.registry import MAX_TIMEOUT_S
 from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
                                    InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
@@ -75,6 +76,7 @@ register(InstrumentSpec(
     model="keysight_33522b", section="generator", role="function_generator",
     title="Keysight 33522B two-channel function generator (SCPI over VISA)",
     keys={"resource": Key(str, REQUIRED, "VISA resource of the Keysight 33522B, or 'sim'"),
-          "timeout_s": Key((int, float), 2.0, "I/O timeout", "s", lo=0, lo_open=True)},
+          "timeout_s": Key((int, float), 2.0, "I/O timeout", "s", lo=0, hi=MAX_TIMEOUT_S,
+                            lo_open=True)},
     endpoints=(Endpoint("generator", "visa", "resource"),),
     driver=_driver, emulator=_emulators, reading=generator_reading))

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from labrig.bench.registry import MAX_TIMEOUT_S
 from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
                                    InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
@@ -92,6 +93,7 @@ register(InstrumentSpec(
     keys={"resource": Key(str, REQUIRED, "VISA resource of the DG1022Z, e.g. "
                           "'TCPIP0::192.168.1.30::5555::SOCKET' or a USB0::0x1AB1::0x0642::... "
                           "INSTR, or 'sim'"),
-          "timeout_s": Key((int, float), 2.0, "I/O timeout", "s", lo=0, lo_open=True)},
+          "timeout_s": Key((int, float), 2.0, "I/O timeout", "s", lo=0, hi=MAX_TIMEOUT_S,
+                            lo_open=True)},
     endpoints=(Endpoint("generator", "visa", "resource"),),
     driver=_driver, emulator=_emulators, reading=generator_reading))

@@ -37,6 +37,7 @@ spaces, so it does not matter); the error codes (not public; the emulator uses
 
 from __future__ import annotations
 
+from labrig.bench.registry import MAX_BAUD, MAX_TIMEOUT_S
 from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
                                    InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
@@ -64,10 +65,11 @@ register(InstrumentSpec(
     title="US Digital QSB quadrature interface on the mover's scale (USB serial)",
     keys={
         "port": Key(str, REQUIRED, "serial port of the US Digital QSB, or 'sim'"),
-        "baudrate": Key(int, QSBEncoder.default_baud_rate, "baud rate", lo=1),
+        "baudrate": Key(int, QSBEncoder.default_baud_rate, "baud rate", lo=1, hi=MAX_BAUD),
         "resolution_m_per_count": Key((int, float), REQUIRED, "scale resolution per 4X count",
                                       "m", lo=0, hi=1, lo_open=True, hi_open=True),
-        "timeout_s": Key((int, float), 1.0, "I/O timeout", "s", lo=0, lo_open=True),
+        "timeout_s": Key((int, float), 1.0, "I/O timeout", "s", lo=0, hi=MAX_TIMEOUT_S,
+                         lo_open=True),
     },
     endpoints=(Endpoint("encoder", "serial", "port", "baudrate"),),
     driver=_driver, emulator=_emulators, prepare=lambda enc: enc.configure(),

@@ -26,6 +26,10 @@ __all__ = ["REQUIRED", "CORE_SCHEMA", "BenchConfig", "default_bench_path", "load
            "parse_bench", "schema", "section_defaults", "resource_keys"]
 
 NUMBER = (int, float)
+#: largest ``[bench] seed`` (one 32-bit word)
+MAX_SEED = 2**32 - 1
+#: largest ``[bench] steps_per_cycle`` (also the sweep spec's limit)
+MAX_STEPS_PER_CYCLE = 100_000
 
 #: the sections that are not instruments: section -> key -> Key
 CORE_SCHEMA: dict[str, dict[str, Key]] = {
@@ -33,14 +37,20 @@ CORE_SCHEMA: dict[str, dict[str, Key]] = {
         "name": Key(str, "bench", "human name of the bench"),
         "motor": Key(str, "paper", "simulation: motor preset or TOML path (relative to the "
                      "bench file's folder)"),
-        "seed": Key(int, 0, "simulation: noise seed"),
-        "steps_per_cycle": Key(int, 400, "simulation: time steps per drive cycle", lo=1),
+        # numpy's generators take any non-negative int; 2**32 - 1 keeps it one 32-bit word
+        "seed": Key(int, 0, "simulation: noise seed", lo=0, hi=MAX_SEED),
+        # 400 resolves the stick-slip cycle (docs/physics.md); 100000 is 250 times finer and
+        # still ~1 s of simulation per cycle: beyond it a run only hangs
+        "steps_per_cycle": Key(int, 400, "simulation: time steps per drive cycle", lo=1,
+                               hi=MAX_STEPS_PER_CYCLE),
     },
     "operator": {
         "kind": Key(str, "terminal", "'terminal' (a person) or 'simulated'",
                     choices=("terminal", "simulated")),
+        # a hand adjustment off by more than 10 N misses every preload a protocol allows
+        # (at most 20 N) by more than half
         "setting_error_n": Key(NUMBER, 0.05, "simulation: 1-sigma error of one adjustment",
-                               "N", lo=0),
+                               "N", lo=0, hi=10.0),
     },
 }
 _FIRST, _LAST = ("bench",), ("operator",)
@@ -102,7 +112,11 @@ def load_bench(path: str | Path | None = None) -> BenchConfig:
     p = Path(path) if path is not None else default_bench_path()
     if not p.is_file():
         raise FileNotFoundError(f"bench file {p} does not exist")
-    return parse_bench(p.read_text(), str(p), base_dir=p.parent)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"bench file {p} is not UTF-8 text: a TOML file is expected") from None
+    return parse_bench(text, str(p), base_dir=p.parent)
 
 
 def parse_bench(text: str, source: str = "<bench>", *,

@@ -38,7 +38,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["REQUIRED", "Key", "Endpoint", "DriverContext", "EmulatorContext", "InstrumentSpec",
            "register", "unregister", "sections", "models", "spec", "default_model",
-           "BUILTIN_MODULES", "ENTRY_POINT_GROUP", "PROTOCOL_ROLES", "required_sections"]
+           "BUILTIN_MODULES", "ENTRY_POINT_GROUP", "PROTOCOL_ROLES", "required_sections",
+           "MAX_BAUD", "MAX_TIMEOUT_S", "MAX_V"]
 
 #: marks a key that a bench file must give
 REQUIRED: Any = type("Required", (), {"__repr__": lambda self: "REQUIRED"})()
@@ -53,13 +54,20 @@ ENTRY_POINT_GROUP = "labrig.instruments"
 PROTOCOL_ROLES = {"drive": "drive", "encoder": "encoder", "load_cell": "force_sensor",
                   "vibrometer": "vibrometer"}
 TRANSPORT_KINDS = ("visa", "serial")
+#: physical ceilings shared by instrument keys: serial baud rate (USB-serial chips stop near
+#: 12 Mbaud), I/O timeout (s; an hour without a reply is a dead instrument) and any stack,
+#: amplifier or generator voltage (V; piezo stacks and HV amplifiers stay below 10 kV)
+MAX_BAUD = 12_000_000
+MAX_TIMEOUT_S = 3600.0
+MAX_V = 10_000.0
 
 
 @dataclass(frozen=True)
 class Key:
     """One bench-file key: accepted ``type`` (a tuple for several), ``default`` (or
     :data:`REQUIRED`), meaning, unit, allowed range ``lo..hi`` (``lo_open``/``hi_open``: bound
-    excluded) or ``choices``."""
+    excluded) or ``choices``. A number is always finite (``inf`` and ``nan`` are refused
+    whatever the range); a TOML boolean is never a number; an ``int`` key takes no float."""
 
     type: type | tuple[type, ...]
     default: Any
@@ -88,6 +96,9 @@ class Key:
         if isinstance(value, int) and float in types:
             value = float(value)
         if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not math.isfinite(value):  # no bench value is infinite or NaN, whatever its range
+                raise ValueError(f"{where} = {value!r} must be a finite number in "
+                                 f"{self.range_text()} ({meaning})")
             lo_ok = value > self.lo if self.lo_open else value >= self.lo
             hi_ok = value < self.hi if self.hi_open else value <= self.hi
             if math.isnan(value) or not (lo_ok and hi_ok):

@@ -21,10 +21,22 @@ PRELOAD_FLOOR_N = 0.01
 
 
 def _p(default: float, unit: str, lo: float, hi: float, doc: str, *, lo_open: bool = False,
-       hi_open: bool = False) -> Any:
-    """A parameter field with its unit, allowed range and one-line meaning."""
+       hi_open: bool = False, inf_ok: bool = False) -> Any:
+    """A parameter field with its unit, allowed finite range and one-line meaning
+    (``inf_ok``: ``inf`` is also allowed, as a limit the model treats exactly)."""
     return field(default=default, metadata={"unit": unit, "range": (lo, hi), "doc": doc,
-                                            "lo_open": lo_open, "hi_open": hi_open})
+                                            "lo_open": lo_open, "hi_open": hi_open,
+                                            "inf_ok": inf_ok})
+
+
+# Upper bounds: physical ceilings of a piezo linear motor, far beyond any real one, so that a
+# value above them is a typo or a unit slip. A stack or flexure is at most a steel rod of
+# E A / L = 2e11 Pa x 1e-3 m^2 / 0.02 m = 1e10 N/m (ceiling 1e12); a contact at most a hardened
+# steel Hertz contact at 100 N (~1e9) or a bonded ceramic pad (ceiling 1e13); masses are
+# grams to kilograms (ceilings 10 kg foot, 100 kg counterweight and mover); a stack moves
+# nanometres per volt (ceiling 1 um/V); a flexure amplifies a few times (ceiling 100).
+MAX_STIFFNESS_N_PER_M = 1e12
+MAX_CONTACT_STIFFNESS_N_PER_M = 1e13
 
 
 @dataclass(frozen=True)
@@ -37,23 +49,23 @@ class MotorParams:
     """
 
     # --- longitudinal two-mass model (Eq. 5) ---
-    m1_kg: float = _p(0.01, "kg", 0, INF, "drive-foot (drive end) mass m1", lo_open=True)
-    m2_kg: float = _p(1.0, "kg", 0, INF, "counterweight mass m2", lo_open=True)
-    k1_n_per_m: float = _p(2.0e6, "N/m", 0, INF, "stack + flexure stiffness k1 = kt + ks", lo_open=True)
-    k2_n_per_m: float = _p(2.02e7, "N/m", 0, INF,
+    m1_kg: float = _p(0.01, "kg", 0, 10.0, "drive-foot (drive end) mass m1", lo_open=True)
+    m2_kg: float = _p(1.0, "kg", 0, 100.0, "counterweight mass m2", lo_open=True)
+    k1_n_per_m: float = _p(2.0e6, "N/m", 0, MAX_STIFFNESS_N_PER_M, "stack + flexure stiffness k1 = kt + ks", lo_open=True)
+    k2_n_per_m: float = _p(2.02e7, "N/m", 0, MAX_STIFFNESS_N_PER_M,
                            "counterweight mounting stiffness k2 (never defined in the paper)",
                            lo_open=True)
-    k3_n_per_m: float = _p(2.0e9, "N/m", 0, INF, "normal contact stiffness k3 = Ec Ac / hc",
+    k3_n_per_m: float = _p(2.0e9, "N/m", 0, MAX_CONTACT_STIFFNESS_N_PER_M, "normal contact stiffness k3 = Ec Ac / hc",
                            lo_open=True)
     damping_ratio: float = _p(0.02, "1", 0, 1, "modal damping ratio of both longitudinal modes",
                               hi_open=True)
     # --- drive kinematics (Eqs. 1-2) and lumped force (Eq. 3, notes section 2) ---
-    stack_gain_m_per_v: float = _p(5.0e-9, "m/V", 0, INF,
+    stack_gain_m_per_v: float = _p(5.0e-9, "m/V", 0, 1e-6,
                                    "quasi-static stack displacement per volt d (A = d V)",
                                    lo_open=True)
-    gamma: float = _p(2.1, "1", 0, INF, "lateral flexure factor gamma (Eq. 1)", lo_open=True)
-    gamma_y: float = _p(2.0, "1", 0, INF, "vertical flexure factor gamma' (Eq. 1)", lo_open=True)
-    force_gain_n_per_v: float = _p(0.076, "N/V", 0, INF,
+    gamma: float = _p(2.1, "1", 0, 100.0, "lateral flexure factor gamma (Eq. 1)", lo_open=True)
+    gamma_y: float = _p(2.0, "1", 0, 100.0, "vertical flexure factor gamma' (Eq. 1)", lo_open=True)
+    force_gain_n_per_v: float = _p(0.076, "N/V", 0, 100.0,
                                    "lumped longitudinal force amplitude per volt of stack "
                                    "amplitude (F_a = g_F V)", lo_open=True)
     stack_mismatch: float = _p(0.0, "1", -0.5, 0.5,
@@ -61,18 +73,18 @@ class MotorParams:
                                "stack 1 moves d (1 + e) per volt, stack 2 d (1 - e)")
     # --- contact and friction (Eqs. 11-12) ---
     mu: float = _p(0.3, "1", 0, 2, "Coulomb friction coefficient mu")
-    viscous_n_s_per_m: float = _p(0.001, "N s/m", 0, INF, "viscous friction coefficient eps_c")
-    tangential_stiffness_n_per_m: float = _p(3.5e6, "N/m", 0, INF,
+    viscous_n_s_per_m: float = _p(0.001, "N s/m", 0, 1e6, "viscous friction coefficient eps_c")
+    tangential_stiffness_n_per_m: float = _p(3.5e6, "N/m", 0, MAX_CONTACT_STIFFNESS_N_PER_M,
                                              "tangential contact compliance k_x (inf = rigid)",
-                                             lo_open=True)
-    contact_damping_n_s_per_m: float = _p(900.0, "N s/m", 0, INF,
+                                             lo_open=True, inf_ok=True)
+    contact_damping_n_s_per_m: float = _p(900.0, "N s/m", 0, 1e7,
                                           "normal contact damping (impact losses)")
     tilt_rad: float = _p(0.0, "rad", -0.05, 0.05,
                          "tilt of the stator axis against the mover's normal (assembly error): "
                          "the normal penetration is y1 + sin(tilt) x_tip")
     # --- mover (notes section 5) ---
-    mover_mass_kg: float = _p(0.5, "kg", 0, INF, "moving mass of the mover", lo_open=True)
-    rail_friction_n: float = _p(0.0, "N", 0, INF, "Coulomb rail friction on the mover "
+    mover_mass_kg: float = _p(0.5, "kg", 0, 100.0, "moving mass of the mover", lo_open=True)
+    rail_friction_n: float = _p(0.0, "N", 0, 1000.0, "Coulomb rail friction on the mover "
                                 "(constant part F_r0: seals, grease)")
     rail_friction_per_preload: float = _p(0.0, "1", 0, 0.5,
                                           "rail friction per newton of preload, mu_r (a "
@@ -84,17 +96,14 @@ class MotorParams:
                                            "dependence, k3(F0) = k3 (F0 / F_ref)^n and k_x "
                                            "likewise (0: linear contact; 1/3: Hertz-Mindlin "
                                            "sphere on a flat)")
-    contact_reference_preload_n: float = _p(4.0, "N", 0, INF,
+    contact_reference_preload_n: float = _p(4.0, "N", 0, 100.0,
                                             "preload F_ref at which k3 is the contact "
                                             "stiffness (used when the exponent is not 0)",
                                             lo_open=True)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"MotorParams.{f.name} must be a number, got {value!r}")
-            check_range(f"MotorParams.{f.name}", float(value), f.metadata)
+            check_number(f"MotorParams.{f.name}", getattr(self, f.name), f.metadata)
 
     @property
     def preload_dependent(self) -> bool:
@@ -131,7 +140,8 @@ class MotorParams:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown motor parameter(s) {unknown}; known: {sorted(known)}")
-        return cls(**{k: float(v) for k, v in values.items()})
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        return cls(**{k: check_number(k, v, fields[k].metadata) for k, v in values.items()})
 
     def replace(self, **changes: float) -> MotorParams:
         """A copy with some fields changed (validated)."""
@@ -144,16 +154,38 @@ class MotorParams:
 
 
 def check_range(name: str, value: float, meta: Mapping[str, Any]) -> None:
-    """Raise ``ValueError`` naming ``name`` and its allowed range when ``value`` is outside it."""
+    """Raise ``ValueError`` naming ``name`` and its allowed range when ``value`` is outside it
+    (NaN and infinities always are, unless ``meta["inf_ok"]`` allows ``inf``)."""
     lo, hi = meta["range"]
+    if meta.get("inf_ok") and value == INF:
+        return
     lo_ok = value > lo if meta.get("lo_open") else value >= lo
     hi_ok = value < hi if meta.get("hi_open") else value <= hi
-    if math.isnan(value) or not (lo_ok and hi_ok):
-        lb = "(" if meta.get("lo_open") else "["
-        rb = ")" if meta.get("hi_open") else "]"
-        unit = meta.get("unit", "")
-        raise ValueError(f"{name} = {value!r} is outside the allowed range {lb}{lo}, {hi}{rb}"
-                         f"{' ' + unit if unit and unit != '1' else ''}")
+    if not math.isfinite(value) or not (lo_ok and hi_ok):
+        raise ValueError(f"{name} = {value!r} is outside the allowed range {range_text(meta)}")
+
+
+def range_text(meta: Mapping[str, Any]) -> str:
+    """``[lo, hi] unit`` of a field's metadata (``(``/``)`` for an excluded bound)."""
+    lo, hi = meta["range"]
+    lb = "(" if meta.get("lo_open") else "["
+    rb = ")" if meta.get("hi_open") else "]"
+    unit = meta.get("unit", "")
+    inf = " or inf" if meta.get("inf_ok") else ""
+    return f"{lb}{lo:g}, {hi:g}{rb}{inf}{' ' + unit if unit and unit != '1' else ''}"
+
+
+def check_number(name: str, value: Any, meta: Mapping[str, Any]) -> float:
+    """``value`` as a float if it is a number (not a boolean) in the field's range, else
+    ``ValueError`` naming ``name`` and the range."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} = {value!r} must be a number in {range_text(meta)}")
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond float range
+        number = math.copysign(INF, value)
+    check_range(name, number, meta)
+    return number
 
 
 def _motors_dir():
@@ -175,12 +207,19 @@ def load_motor(name_or_path: str | Path = "paper") -> MotorParams:
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"motor file {source}: {exc}") from None
-    table.pop("description", None)
+        raise ValueError(f"motor file {source}: not valid TOML: {exc}") from None
+    description = table.pop("description", "")
+    if not isinstance(description, str):
+        raise ValueError(f"motor file {source}: description = {description!r} must be a string")
     base = table.pop("base", None)
+    if base is not None and (not isinstance(base, str) or not base):
+        raise ValueError(f"motor file {source}: base = {base!r} must be a preset name "
+                         f"({', '.join(preset_names())}) or a TOML path")
+    if base is not None and Path(base).resolve() == Path(str(name_or_path)).resolve():
+        raise ValueError(f"motor file {source}: base = {base!r} names the file itself")
     params = load_motor(base) if base else MotorParams()
     try:
-        return dataclasses.replace(params, **MotorParams.from_dict({**params.to_dict(), **table}).to_dict())
+        return MotorParams.from_dict({**params.to_dict(), **table})
     except ValueError as exc:
         raise ValueError(f"motor file {source}: {exc}") from None
 
@@ -190,7 +229,11 @@ def _read_motor_toml(name_or_path: str | Path) -> tuple[str, str]:
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise FileNotFoundError(f"motor file {path} does not exist")
-        return path.read_text(), str(path)
+        try:
+            return path.read_text(encoding="utf-8"), str(path)
+        except UnicodeDecodeError:
+            raise ValueError(f"motor file {path} is not UTF-8 text: a TOML file is "
+                             "expected") from None
     res = _motors_dir() / f"{name_or_path}.toml"
     if not res.is_file():
         raise ValueError(f"unknown motor preset {str(name_or_path)!r}; presets: {preset_names()}")
