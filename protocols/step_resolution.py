@@ -39,7 +39,10 @@ class StepResolution(Protocol):
     }
 
     def cycles(self) -> list[int]:
-        return [int(c) for c in str(self.cycles_list).split(",") if c.strip()]
+        items = str(self.cycles_list).split(",")  # "1,,2", "1_0", "2.5": ValueError
+        if not all(c.strip().isascii() and c.strip().isdigit() for c in items):
+            raise ValueError(f"cycles_list = {self.cycles_list!r}")
+        return [int(c) for c in items]
 
     def check(self) -> None:
         try:

@@ -73,9 +73,9 @@ def slow_tiny(name: str) -> str:
     (("log_grid = [1e9, 4e9, 2]", "log_grid = [1e9, 4e9, 0]"), "empty range"),
     (("mover_mass_kg = 0.05", "mover_mass_kg = -0.05"), "fixed.mover_mass_kg = -0.05 is outside"),
     (("mu = { values = [0.25, 0.35] }", "m2_kg = { values = [1.0, -2.0] }"),
-     "inputs.m2_kg.values[1] = -2.0 is outside the allowed range (0, inf] kg"),
+     "inputs.m2_kg.values[1] = -2.0 is outside the allowed range (0, 100] kg"),
     (('outputs = ["no_load_speed_m_s",', 'outputs = ["speed",'), "unknown output 'speed'"),
-    (("chunk = 3", "chunk = 0"), "sweep.chunk = 0 must be an integer >= 1"),
+    (("chunk = 3", "chunk = 0"), "sweep.chunk = 0 must be an integer in [1, 100000]"),
     (('motor = "paper"', 'motor = "nosuch"'), "unknown motor preset 'nosuch'"),
     (("[fixed]", "[fixed]\nfrequency_hz = -5.0"), "fixed.frequency_hz = -5.0 is outside"),
 ])

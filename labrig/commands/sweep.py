@@ -1,4 +1,5 @@
-"""``labrig sweep SPEC.toml --out FILE [--scheduler ADDRESS] [--workers N] [--resume]``:
+"""``labrig sweep SPEC.toml --out FILE [--scheduler ADDRESS] [--workers N] [--resume]
+[--max-variants N]``:
 a design-space sweep on Dask into the archive's ``sweeps/<name>`` group (``docs/sweeps.md``)."""
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="worker processes of the embedded LocalCluster (default: CPU count)")
     p.add_argument("--resume", action="store_true",
                    help="continue an unfinished sweep of the same spec, keeping finished chunks")
+    p.add_argument("--max-variants", type=int, metavar="N", default=None,
+                   help="refuse a sweep of more than N variants before any work (default: "
+                   "1000000); a sweep needing more than half the memory is always refused")
     p.add_argument("--progress", choices=("bar", "lines", "none"), default=None,
                    help="progress display on stderr (default: bar on a terminal, else lines)")
     p.add_argument("--no-dashboard", action="store_true",
@@ -46,7 +50,12 @@ def sweep_command(args: argparse.Namespace) -> int:
     if args.scheduler and args.workers is not None:
         raise ValueError("--workers sizes the embedded cluster; it can't be combined with "
                          "--scheduler")
-    spec = load_spec(args.spec)  # every spec error before any work starts
+    from labrig.sweep.spec import DEFAULT_MAX_VARIANTS
+
+    max_variants = DEFAULT_MAX_VARIANTS if args.max_variants is None else args.max_variants
+    if max_variants < 1:
+        raise ValueError(f"--max-variants = {max_variants} must be an integer >= 1")
+    spec = load_spec(args.spec, max_variants)  # every spec error before any work starts
     if args.out.exists():  # a directory, not HDF5, read-only, ...: before anything is printed
         store.check_writable(args.out)
     if args.resume:

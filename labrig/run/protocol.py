@@ -36,7 +36,10 @@ from labrig.roles import ProtocolBench
 
 @dataclass(frozen=True)
 class Param:
-    """One protocol parameter: ``default`` (SI), ``unit``, allowed ``[lo, hi]`` or ``choices``."""
+    """One protocol parameter: ``default`` (SI), ``unit``, allowed ``[lo, hi]`` or ``choices``.
+
+    A number is always finite (``inf``, ``nan`` refused whatever ``lo``/``hi``); a boolean or a
+    list is never a number."""
 
     name: str
     default: Any
@@ -63,18 +66,20 @@ class Param:
             if not isinstance(value, bool):
                 raise ValueError(f"{label} = {value!r} must be true or false")
             return value
+        if isinstance(value, bool) or isinstance(value, (list, tuple, dict)):
+            value = repr(value)  # never read true as 1 or [0.3] as 0.3: refused below
         try:
             v = self.kind(value)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             allowed = self.allowed_values()
             article = "" if allowed.startswith("any") else "a "
             raise ValueError(f"{label} = {value!r} must be {article}{allowed} "
                              f"{self.unit}".rstrip()) from None
         if self.kind is str:
             return v
-        if self.kind is int and float(value) != v:
+        if self.kind is int and isinstance(value, float) and value != v:
             raise ValueError(f"{label} = {value!r} must be a whole number")
-        if isinstance(v, float) and math.isnan(v) or not self.lo <= v <= self.hi:
+        if isinstance(v, float) and not math.isfinite(v) or not self.lo <= v <= self.hi:
             raise ValueError(f"{label} = {value!r} is outside the allowed range "
                              f"[{self._fmt(self.lo)}, {self._fmt(self.hi)}] {self.unit}".rstrip())
         return v

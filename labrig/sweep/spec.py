@@ -21,7 +21,7 @@ from labrig.physics.amplifier import AmplifierSpec
 from labrig.physics.params import MotorParams, check_range, load_motor
 
 __all__ = ["SweepSpec", "Input", "load_spec", "parse_spec", "OUTPUTS", "DRIVE_INPUTS",
-           "input_units", "SIM_DEFAULTS"]
+           "input_units", "SIM_DEFAULTS", "SIM_RANGES", "DEFAULT_MAX_VARIANTS", "check_size"]
 
 #: outputs a sweep can compute: name -> (unit, meaning)
 OUTPUTS: dict[str, tuple[str, str]] = {
@@ -35,14 +35,16 @@ OUTPUTS: dict[str, tuple[str, str]] = {
 }
 
 #: drive, preload and electrical inputs (not MotorParams fields): name -> (unit, lo, hi, lo_open,
-#: default)
+#: default). Ceilings: a non-resonant piezo motor is driven well below its stacks' first mode
+#: (< 1 MHz); piezo stacks and HV amplifiers stay below 10 kV; a phase is one turn either way;
+#: a preload above 100 N crushes a motor of this size; a stack is at most 1 mF.
 DRIVE_INPUTS: dict[str, tuple[str, float, float, bool, float]] = {
-    "frequency_hz": ("Hz", 0.0, math.inf, True, 2500.0),
-    "vpp_v": ("V", 0.0, math.inf, False, 100.0),
-    "offset_v": ("V", -math.inf, math.inf, False, 50.0),
-    "phase_deg": ("deg", -math.inf, math.inf, False, 90.0),
-    "preload_n": ("N", 0.0, math.inf, False, 4.0),
-    "stack_capacitance_f": ("F", 0.0, math.inf, True, AmplifierSpec().load_capacitance_f),
+    "frequency_hz": ("Hz", 0.0, 1e6, True, 2500.0),
+    "vpp_v": ("V", 0.0, 10_000.0, False, 100.0),
+    "offset_v": ("V", -10_000.0, 10_000.0, False, 50.0),
+    "phase_deg": ("deg", -360.0, 360.0, False, 90.0),
+    "preload_n": ("N", 0.0, 100.0, False, 4.0),
+    "stack_capacitance_f": ("F", 0.0, 1e-3, True, AmplifierSpec().load_capacitance_f),
 }
 
 #: simulation settings in ``[sweep]`` and their defaults (None: the simulator's own choice)
@@ -50,6 +52,19 @@ SIM_DEFAULTS: dict[str, int | None] = {
     "steps_per_cycle": 400, "measure_cycles": 200, "settle_cycles": None,
     "loads": 6, "refine_loads": 4,
 }
+#: allowed range of each ``[sweep]`` integer: 100000 steps per cycle is 250 times the default
+#: resolution; 100000 measured or settling cycles are 40 s of motion at 2.5 kHz (a steady
+#: state is reached in a few hundred); 1000 loads per thrust curve is finer than any load cell
+SIM_RANGES: dict[str, tuple[int, int]] = {
+    "steps_per_cycle": (1, 100_000), "measure_cycles": (1, 100_000),
+    "settle_cycles": (0, 100_000), "loads": (2, 1000), "refine_loads": (0, 1000),
+}
+#: ``labrig sweep --max-variants`` default: a million variants is ~days of simulation on a
+#: workstation and a few hundred MB of design and results
+DEFAULT_MAX_VARIANTS = 1_000_000
+#: largest ``[sweep] seed`` and ``chunk`` (variants per Dask task)
+MAX_SEED = 2**32 - 1
+MAX_CHUNK = 100_000
 
 _SWEEP_KEYS = {"name", "motor", "outputs", "sampling", "n_samples", "seed", "chunk",
                "description", *SIM_DEFAULTS}
@@ -112,7 +127,13 @@ class SweepSpec:
 
     @property
     def n_variants(self) -> int:
-        return int(np.prod(self.grid_shape)) if self.inputs else 1
+        return math.prod(self.grid_shape) if self.inputs else 1
+
+    @property
+    def estimated_bytes(self) -> int:
+        """Memory the design and results take (B): per variant, every input twice (the grid and
+        its flattened copy), every output and a status, 8 bytes each."""
+        return self.n_variants * (2 * len(self.inputs) + len(self.outputs) + 1) * 8
 
     @property
     def n_chunks(self) -> int:
@@ -148,8 +169,44 @@ class SweepSpec:
                           sort_keys=True)
 
 
-def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate the spec file at ``path`` (``ValueError`` naming it on any problem)."""
+def _memory_bytes() -> int | None:
+    """Physical memory of this machine (B), None where the OS does not say."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _size_text(n_bytes: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
+        if n_bytes < 1024 or unit == "EiB":
+            return f"{n_bytes:.3g} {unit}"
+        n_bytes /= 1024
+    raise AssertionError("unreachable")
+
+
+def check_size(spec: SweepSpec, max_variants: int = DEFAULT_MAX_VARIANTS) -> None:
+    """Refuse (``ValueError`` naming the spec) a sweep of more than ``max_variants`` variants,
+    or whose design and results (:attr:`SweepSpec.estimated_bytes`) exceed half this
+    machine's memory."""
+    n, need = spec.n_variants, spec.estimated_bytes
+    shape = " x ".join(str(k) for k in spec.grid_shape)
+    if n > max_variants:
+        raise ValueError(f"sweep spec {spec.source}: {n} variants ({spec.sampling} {shape}, "
+                         f"~{_size_text(need)} of design and results) is above the limit of "
+                         f"{max_variants} variants; sweep fewer values or raise --max-variants")
+    memory = _memory_bytes()
+    if memory is not None and need > memory // 2:
+        raise ValueError(f"sweep spec {spec.source}: {n} variants need ~{_size_text(need)} of "
+                         f"design and results, more than half this machine's memory "
+                         f"({_size_text(memory)}); sweep fewer values")
+
+
+def load_spec(path: str | Path, max_variants: int = DEFAULT_MAX_VARIANTS) -> SweepSpec:
+    """Read and validate the spec file at ``path`` (``ValueError`` naming it on any problem,
+    a sweep of more than ``max_variants`` variants included: :func:`check_size`)."""
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"sweep spec {p} is a directory; give a TOML file (e.g. "
@@ -160,7 +217,7 @@ def load_spec(path: str | Path) -> SweepSpec:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise ValueError(f"sweep spec {p} is not UTF-8 text: a TOML file is expected") from None
-    return parse_spec(text, str(p), base_dir=p.parent)
+    return parse_spec(text, str(p), base_dir=p.parent, max_variants=max_variants)
 
 
 def _num(src: str, field: str, value: Any) -> float:
@@ -169,9 +226,10 @@ def _num(src: str, field: str, value: Any) -> float:
     return float(value)
 
 
-def _int(src: str, field: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ValueError(f"sweep spec {src}: {field} = {value!r} must be an integer >= {lo}")
+def _int(src: str, field: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ValueError(f"sweep spec {src}: {field} = {value!r} must be an integer in "
+                         f"[{lo}, {hi}]")
     return int(value)
 
 
@@ -195,7 +253,7 @@ def _known(src: str, field: str, name: str) -> None:
                          f"({', '.join(_motor_fields())})")
 
 
-def _parse_input(src: str, name: str, table: Any, sampling: str) -> Input:
+def _parse_input(src: str, name: str, table: Any, sampling: str, max_variants: int) -> Input:
     field = f"inputs.{name}"
     _known(src, field, name)
     allowed = _GRID_KINDS if sampling == "grid" else _LHS_KINDS
@@ -211,6 +269,9 @@ def _parse_input(src: str, name: str, table: Any, sampling: str) -> Input:
         raise ValueError(f"sweep spec {src}: {field}.{kind} must be a list, got {args!r}")
     unit = input_units()[name]
     if kind == "values":
+        if len(args) > max_variants:
+            raise ValueError(f"sweep spec {src}: {field}.values lists {len(args)} values, above "
+                             f"the limit of {max_variants} variants (--max-variants)")
         vals = tuple(_num(src, f"{field}.values[{k}]", v) for k, v in enumerate(args))
         if not vals:
             raise ValueError(f"sweep spec {src}: {field}.values is an empty range: give at least "
@@ -228,6 +289,9 @@ def _parse_input(src: str, name: str, table: Any, sampling: str) -> Input:
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
             raise ValueError(f"sweep spec {src}: {field}.{kind}[2] (count) = {count!r} is an "
                              "empty range: count must be an integer >= 1")
+        if count > max_variants:
+            raise ValueError(f"sweep spec {src}: {field}.{kind}[2] (count) = {count} is above the "
+                             f"limit of {max_variants} variants (--max-variants)")
         if count == 1 and start != stop:
             raise ValueError(f"sweep spec {src}: {field}.{kind} with count 1 needs start == stop")
         if kind == "log_grid" and not (start > 0 and stop > 0):
@@ -255,8 +319,10 @@ def _parse_input(src: str, name: str, table: Any, sampling: str) -> Input:
     return Input(name, unit, kind, (lo, hi), bounds=(lo, hi))
 
 
-def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") -> SweepSpec:
-    """Validate spec ``text``; ``source`` names it in errors, ``base_dir`` resolves a motor path."""
+def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".",
+               max_variants: int = DEFAULT_MAX_VARIANTS) -> SweepSpec:
+    """Validate spec ``text``; ``source`` names it in errors, ``base_dir`` resolves a motor path,
+    ``max_variants`` limits the sweep's size (:func:`check_size`)."""
     src = source
     try:
         doc = tomllib.loads(text)
@@ -300,14 +366,13 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
     if sampling not in _SAMPLINGS:
         raise ValueError(f"sweep spec {src}: sweep.sampling = {sampling!r}; allowed: "
                          f"{', '.join(_SAMPLINGS)}")
-    n_samples = _int(src, "sweep.n_samples", sw.get("n_samples", 100), 1)
-    seed = _int(src, "sweep.seed", sw.get("seed", 0), 0)
-    chunk = _int(src, "sweep.chunk", sw.get("chunk", 32), 1)
+    n_samples = _int(src, "sweep.n_samples", sw.get("n_samples", 100), 1, max(1, max_variants))
+    seed = _int(src, "sweep.seed", sw.get("seed", 0), 0, MAX_SEED)
+    chunk = _int(src, "sweep.chunk", sw.get("chunk", 32), 1, MAX_CHUNK)
     sim: dict[str, int | None] = dict(SIM_DEFAULTS)
-    for key, lo in (("steps_per_cycle", 1), ("measure_cycles", 1), ("settle_cycles", 0),
-                    ("loads", 2), ("refine_loads", 0)):
+    for key, (lo, hi) in SIM_RANGES.items():
         if key in sw:
-            sim[key] = _int(src, f"sweep.{key}", sw[key], lo)
+            sim[key] = _int(src, f"sweep.{key}", sw[key], lo, hi)
 
     fixed_in = doc.get("fixed", {})
     if not isinstance(fixed_in, dict):
@@ -321,7 +386,7 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
         v = _num(src, f"fixed.{key}", value)
         _check_value(src, f"fixed.{key}", key, v)
         fixed[key] = v
-    inputs = tuple(_parse_input(src, k, t, sampling) for k, t in inputs_in.items())
+    inputs = tuple(_parse_input(src, k, t, sampling, max_variants) for k, t in inputs_in.items())
     if sampling == "latin_hypercube" and not inputs:
         raise ValueError(f"sweep spec {src}: sampling = 'latin_hypercube' needs at least one "
                          "input in [inputs]")
@@ -332,8 +397,10 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
         base_motor = MotorParams.from_dict({**base.to_dict(), **motor_fixed}).to_dict()
     except ValueError as exc:
         raise ValueError(f"sweep spec {src}: [fixed]: {exc}") from None
-    return SweepSpec(source=src, text=text, name=name, motor=motor_ref, base_motor=base_motor,
+    spec = SweepSpec(source=src, text=text, name=name, motor=motor_ref, base_motor=base_motor,
                      outputs=tuple(outputs), sampling=sampling, n_samples=n_samples, seed=seed,
                      chunk=chunk,
                      fixed={k: v for k, v in fixed.items() if k not in _motor_fields()},
                      inputs=inputs, sim=sim)
+    check_size(spec, max_variants)
+    return spec
