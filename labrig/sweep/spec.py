@@ -366,7 +366,8 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".",
     if sampling not in _SAMPLINGS:
         raise ValueError(f"sweep spec {src}: sweep.sampling = {sampling!r}; allowed: "
                          f"{', '.join(_SAMPLINGS)}")
-    n_samples = _int(src, "sweep.n_samples", sw.get("n_samples", 100), 1, max(1, max_variants))
+    # the count of a latin hypercube's samples is limited by check_size (--max-variants)
+    n_samples = _int(src, "sweep.n_samples", sw.get("n_samples", 100), 1, 2**63 - 1)
     seed = _int(src, "sweep.seed", sw.get("seed", 0), 0, MAX_SEED)
     chunk = _int(src, "sweep.chunk", sw.get("chunk", 32), 1, MAX_CHUNK)
     sim: dict[str, int | None] = dict(SIM_DEFAULTS)
