@@ -197,7 +197,13 @@ def preset_names() -> list[str]:
     return sorted(p.name[:-5] for p in _motors_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def load_motor(name_or_path: str | Path = "paper") -> MotorParams:
+class _MotorFileError(ValueError):
+    """A motor file's error, already naming the file (not wrapped again by the file basing on
+    it)."""
+
+
+def load_motor(name_or_path: str | Path = "paper", *, _chain: tuple[str, ...] = ()
+               ) -> MotorParams:
     """Load a preset by name (``paper``, ``table1``, ``section5``) or from a TOML file path.
 
     The TOML holds field names at top level (SI units), optionally ``base = "<preset>"`` to start
@@ -215,13 +221,19 @@ def load_motor(name_or_path: str | Path = "paper") -> MotorParams:
     if base is not None and (not isinstance(base, str) or not base):
         raise ValueError(f"motor file {source}: base = {base!r} must be a preset name "
                          f"({', '.join(preset_names())}) or a TOML path")
-    if base is not None and Path(base).resolve() == Path(str(name_or_path)).resolve():
-        raise ValueError(f"motor file {source}: base = {base!r} names the file itself")
-    params = load_motor(base) if base else MotorParams()
+    if base is not None and len(_chain) >= 16:
+        raise _MotorFileError(f"motor file {source}: base = {base!r}: more than 16 files "
+                              "deep (a loop of bases?)")
+    try:
+        params = load_motor(base, _chain=(*_chain, source)) if base else MotorParams()
+    except _MotorFileError:
+        raise
+    except (ValueError, FileNotFoundError) as exc:
+        raise _MotorFileError(f"motor file {source}: base = {base!r}: {exc}") from None
     try:
         return MotorParams.from_dict({**params.to_dict(), **table})
     except ValueError as exc:
-        raise ValueError(f"motor file {source}: {exc}") from None
+        raise _MotorFileError(f"motor file {source}: {exc}") from None
 
 
 def _read_motor_toml(name_or_path: str | Path) -> tuple[str, str]:
