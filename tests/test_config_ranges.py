@@ -273,3 +273,13 @@ def test_the_installed_command_exits_2_with_one_line(tmp_path):
         f"labrig: error: bench file {bench}: [load_cell] noise_n = inf must be a finite number "
         "in [0, 10] N (simulation: reading noise, 1 sigma)"]
     assert not out.exists()
+
+
+def test_the_motor_table_of_docs_is_the_declared_ranges():
+    import dataclasses
+
+    from labrig.physics.params import range_text
+
+    doc = (ROOT / "docs" / "config-ranges.md").read_text()
+    for f in dataclasses.fields(MotorParams):
+        assert f"| `{f.name}` | {range_text(f.metadata)} |" in doc, f.name
