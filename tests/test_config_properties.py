@@ -208,3 +208,42 @@ def test_the_strategies_reach_every_verdict():
     path.write_text('mu = 4\n')
     with pytest.raises(ValueError, match=r"mu = 4\.0 is outside the allowed range \[0, 2\]"):
         load_motor(path)
+
+
+# -- protocol settings (--set NAME=VALUE gives text; the API and campaign files any value) -------
+def _protocol_params():
+    from labrig.run.protocol import registered_protocols
+
+    return sorted(((name, p) for name, cls in registered_protocols().items() for p in cls.params
+                   if p.kind in (int, float) and not p.choices), key=lambda np_: (np_[0],
+                                                                                  np_[1].name))
+
+
+PROTOCOL_PARAMS = _protocol_params()
+
+
+@SETTINGS
+@given(where=st.sampled_from(PROTOCOL_PARAMS), value=VALUES,
+       as_text=st.booleans())
+def test_protocol_setting_accepted_in_range_or_refused_naming_it(where, value, as_text):
+    owner, param = where
+    v, text = value
+    given_value = text if as_text else v  # --set hands over the text as typed
+    if as_text:
+        try:
+            number: Any = int(text) if param.kind is int else float(text)
+        except ValueError:
+            number = None
+    else:
+        number = v if is_number(v) and (param.kind is float or isinstance(v, int)
+                                        or isinstance(v, float) and v.is_integer()) else None
+    expect = number is not None and not (isinstance(number, float) and not math.isfinite(number)) \
+        and param.lo <= number <= param.hi
+    try:
+        got = param.validate(given_value, owner)
+    except ValueError as exc:
+        assert not expect, str(exc)
+        assert str(exc).startswith(f"{owner} parameter {param.name!r} = "), str(exc)
+    else:
+        assert expect, f"{owner} {param.name} = {given_value!r} accepted"
+        assert got == number and type(got) is param.kind

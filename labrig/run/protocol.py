@@ -66,15 +66,14 @@ class Param:
             if not isinstance(value, bool):
                 raise ValueError(f"{label} = {value!r} must be true or false")
             return value
-        if isinstance(value, bool) or isinstance(value, (list, tuple, dict)):
-            value = repr(value)  # never read true as 1 or [0.3] as 0.3: refused below
+        allowed = self.allowed_values()
+        must = f"must be {'' if allowed.startswith('any') else 'a '}{allowed} {self.unit}".rstrip()
+        if self.kind is not str and isinstance(value, (bool, list, tuple, dict)):
+            raise ValueError(f"{label} = {value!r} {must}")  # true is not 1, [0.3] not 0.3
         try:
             v = self.kind(value)
         except (TypeError, ValueError, OverflowError):
-            allowed = self.allowed_values()
-            article = "" if allowed.startswith("any") else "a "
-            raise ValueError(f"{label} = {value!r} must be {article}{allowed} "
-                             f"{self.unit}".rstrip()) from None
+            raise ValueError(f"{label} = {value!r} {must}") from None
         if self.kind is str:
             return v
         if self.kind is int and isinstance(value, float) and value != v:
