@@ -34,7 +34,10 @@ def _p(default: float, unit: str, lo: float, hi: float, doc: str, *, lo_open: bo
 # E A / L = 2e11 Pa x 1e-3 m^2 / 0.02 m = 1e10 N/m (ceiling 1e12); a contact at most a hardened
 # steel Hertz contact at 100 N (~1e9) or a bonded ceramic pad (ceiling 1e13); masses are
 # grams to kilograms (ceilings 10 kg foot, 100 kg counterweight and mover); a stack moves
-# nanometres per volt (ceiling 1 um/V); a flexure amplifies a few times (ceiling 100).
+# nanometres per volt (ceiling 1 um/V); a flexure amplifies a few times (ceiling 100); the
+# largest stacks block ~10 kN at 150 V, ~70 N/V (force-gain ceiling 1000 N/V); damping
+# (viscous 1e6, contact 1e7 N s/m) that stops a 1 kg mover within a microsecond, friction
+# above 1000 N, and preloads above 100 N (they crush a motor of this size) are not physical.
 MAX_STIFFNESS_N_PER_M = 1e12
 MAX_CONTACT_STIFFNESS_N_PER_M = 1e13
 
@@ -65,7 +68,7 @@ class MotorParams:
                                    lo_open=True)
     gamma: float = _p(2.1, "1", 0, 100.0, "lateral flexure factor gamma (Eq. 1)", lo_open=True)
     gamma_y: float = _p(2.0, "1", 0, 100.0, "vertical flexure factor gamma' (Eq. 1)", lo_open=True)
-    force_gain_n_per_v: float = _p(0.076, "N/V", 0, 100.0,
+    force_gain_n_per_v: float = _p(0.076, "N/V", 0, 1000.0,
                                    "lumped longitudinal force amplitude per volt of stack "
                                    "amplitude (F_a = g_F V)", lo_open=True)
     stack_mismatch: float = _p(0.0, "1", -0.5, 0.5,
