@@ -60,7 +60,7 @@ def run_refused(capsys, tmp: Path, *args: str) -> str:
      ["steps_per_cycle = 1000000000", "outside the allowed range [1, 100000]"]),
     ("bench", "steps_per_cycle", "400.0", ["steps_per_cycle = 400.0", "must be an integer"]),
     ("bench", "steps_per_cycle", "true", ["steps_per_cycle = True", "must be an integer"]),
-    ("bench", "seed", "-1", ["seed = -1", "outside the allowed range [0, 4.29497e+09]"]),
+    ("bench", "seed", "-1", ["seed = -1", "outside the allowed range [0, 4294967295]"]),
     ("operator", "setting_error_n", "100", ["setting_error_n = 100.0", "[0, 10] N"]),
     ("operator", "setting_error_n", "-inf", ["setting_error_n = -inf", "finite"]),
     ("encoder", "baudrate", "1e12", ["baudrate = 1000000000000.0", "must be an integer"]),
@@ -283,3 +283,8 @@ def test_the_motor_table_of_docs_is_the_declared_ranges():
     doc = (ROOT / "docs" / "config-ranges.md").read_text()
     for f in dataclasses.fields(MotorParams):
         assert f"| `{f.name}` | {range_text(f.metadata)} |" in doc, f.name
+
+
+def test_seed_option_is_the_bench_seed_range(tmp_path, capsys):
+    line = run_refused(capsys, tmp_path, "--seed", "-1")
+    assert "--seed = -1 is outside the allowed range [0, 4294967295]" in line

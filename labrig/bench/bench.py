@@ -235,6 +235,9 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
     if not isinstance(config, BenchConfig):
         config = load_bench(config)
     if seed is not None:
+        from labrig.bench.file import CORE_SCHEMA
+
+        seed = CORE_SCHEMA["bench"]["seed"].check(seed, "--seed")
         sections = {k: dict(v) for k, v in config.sections.items()}
         sections["bench"]["seed"] = seed
         config = dataclasses.replace(config, sections=sections)

@@ -110,7 +110,12 @@ class Key:
         lb = "(" if self.lo_open or self.lo == -math.inf else "["
         rb = ")" if self.hi_open or self.hi == math.inf else "]"
         unit = f" {self.unit}" if self.unit else ""
-        return f"{lb}{self.lo:g}, {self.hi:g}{rb}{unit}"
+        return f"{lb}{_bound(self.lo)}, {_bound(self.hi)}{rb}{unit}"
+
+
+def _bound(x: float) -> str:
+    """A range bound as written: whole numbers below 1e15 in full (4294967295), else ``%g``."""
+    return str(int(x)) if math.isfinite(x) and x == int(x) and abs(x) < 1e15 else f"{x:g}"
 
 
 def _type_name(typ: type | tuple[type, ...]) -> str:
