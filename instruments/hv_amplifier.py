@@ -21,8 +21,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Mapping
 
-from labrig.bench.registry import MAX_V
-from labrig.bench.registry import REQUIRED, DriverContext, InstrumentSpec, Key, register
+from labrig.bench.registry import MAX_V, REQUIRED, DriverContext, InstrumentSpec, Key, register
 from labrig.instrument import InstrumentError
 from labrig.roles import FunctionGenerator, load_factor
 

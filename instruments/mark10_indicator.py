@@ -43,9 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from labrig.bench.registry import MAX_BAUD, MAX_TIMEOUT_S
-from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
-                                   InstrumentSpec, Key, register)
+from labrig.bench.registry import (MAX_BAUD, MAX_TIMEOUT_S, REQUIRED, DriverContext,
+                                   EmulatorContext, Endpoint, InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
 from labrig.instrument import Instrument, InstrumentError, Setting
 from labrig.sim.interface import ForceWorld

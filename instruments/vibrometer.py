@@ -22,9 +22,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from labrig.bench.registry import MAX_BAUD, MAX_TIMEOUT_S
-from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
-                                   InstrumentSpec, Key, register)
+from labrig.bench.registry import (MAX_BAUD, MAX_TIMEOUT_S, REQUIRED, DriverContext,
+                                   EmulatorContext, Endpoint, InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
 from labrig.instruments.keysight_infiniivision import InfiniiVisionEmulator, InfiniiVisionScope
 from labrig.instruments.keysight_infiniivision.emulator import InputFunction

@@ -52,9 +52,8 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from labrig.bench.registry import MAX_TIMEOUT_S
-from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
-                                   InstrumentSpec, Key, register)
+from labrig.bench.registry import (MAX_TIMEOUT_S, REQUIRED, DriverContext, EmulatorContext,
+                                   Endpoint, InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
 from labrig.instruments._generator import generator_reading
 from labrig.instruments.rigol_dg1000z.driver import (

@@ -37,9 +37,8 @@ spaces, so it does not matter); the error codes (not public; the emulator uses
 
 from __future__ import annotations
 
-from labrig.bench.registry import MAX_BAUD, MAX_TIMEOUT_S
-from labrig.bench.registry import (REQUIRED, DriverContext, EmulatorContext, Endpoint,
-                                   InstrumentSpec, Key, register)
+from labrig.bench.registry import (MAX_BAUD, MAX_TIMEOUT_S, REQUIRED, DriverContext,
+                                   EmulatorContext, Endpoint, InstrumentSpec, Key, register)
 from labrig.emulator import Emulator
 from labrig.instruments.usdigital_qsb.driver import (REG_EOR, CountUnwrapper, QSBEncoder, QSBRecord,
                                                      QSBVersion, format_record, parse_record,

@@ -54,11 +54,13 @@ class MotorParams:
     # --- longitudinal two-mass model (Eq. 5) ---
     m1_kg: float = _p(0.01, "kg", 0, 10.0, "drive-foot (drive end) mass m1", lo_open=True)
     m2_kg: float = _p(1.0, "kg", 0, 100.0, "counterweight mass m2", lo_open=True)
-    k1_n_per_m: float = _p(2.0e6, "N/m", 0, MAX_STIFFNESS_N_PER_M, "stack + flexure stiffness k1 = kt + ks", lo_open=True)
+    k1_n_per_m: float = _p(2.0e6, "N/m", 0, MAX_STIFFNESS_N_PER_M,
+                           "stack + flexure stiffness k1 = kt + ks", lo_open=True)
     k2_n_per_m: float = _p(2.02e7, "N/m", 0, MAX_STIFFNESS_N_PER_M,
                            "counterweight mounting stiffness k2 (never defined in the paper)",
                            lo_open=True)
-    k3_n_per_m: float = _p(2.0e9, "N/m", 0, MAX_CONTACT_STIFFNESS_N_PER_M, "normal contact stiffness k3 = Ec Ac / hc",
+    k3_n_per_m: float = _p(2.0e9, "N/m", 0, MAX_CONTACT_STIFFNESS_N_PER_M,
+                           "normal contact stiffness k3 = Ec Ac / hc",
                            lo_open=True)
     damping_ratio: float = _p(0.02, "1", 0, 1, "modal damping ratio of both longitudinal modes",
                               hi_open=True)
