@@ -134,7 +134,9 @@ def test_amplitude_model_and_parametrisation_against_physics():
     u = par.u_of(par.start)
     assert np.allclose(u[[0, 1, 2, 4]], 0.0)
     assert par.motor(u) == p
-    v = par.values(u + np.array([0.1, 0.0, 0.0, 0.0, 0.0]))
+    step = np.zeros(par.n)
+    step[par.index("k3_n_per_m")] = 0.1
+    v = par.values(u + step)
     # raising k3 at a fixed foot gain raises the force gain by the same factor, nearly
     assert v["force_gain_n_per_v"] / p.force_gain_n_per_v == pytest.approx(math.exp(0.1),
                                                                            rel=2e-3)
@@ -159,7 +161,10 @@ def test_parameter_table_drives_bounds_names_and_report_fields():
     assert p.gamma * math.exp(lo[g]) == pytest.approx(0.21)
     assert reported_names()[:3] == ("k3_n_per_m", "mu", "viscous_n_s_per_m")
     assert set(FITTED_FIELDS) == set(motor_fields()) == {
-        "k3_n_per_m", "mu", "viscous_n_s_per_m", "gamma", "force_gain_n_per_v"}
+        "k3_n_per_m", "mu", "viscous_n_s_per_m", "gamma", "force_gain_n_per_v",
+        # the terms a real bench adds (held at the nominal motor's values unless kept)
+        "rail_friction_n", "rail_friction_per_preload", "contact_stiffness_exponent",
+        "tangential_stiffness_n_per_m", "stack_mismatch", "tilt_rad"}
     with pytest.raises(ValueError, match="transform 'sqrt'"):
         FitParameter("x", "1", "sqrt", (0.1, 1.0), "nuisance", 0.1, 0.01)
     with pytest.raises(ValueError, match="FitOptions.parameters must hold"):
