@@ -37,12 +37,15 @@ class Mechanical(Protocol):
         Param("load_step_n", 0.05, "N", "load increment", 0.001, 10.0),
         Param("load_max_n", 1.5, "N", "largest load tried", 0.0, 50.0),
         Param("points_past_stall", 1, "", "loads measured after the stall", 0, 100, kind=int),
+        Param("load_tolerance_n", 0.05, "N", "how close the load cell must read the load "
+              "target when the weights are hung (at least half the display resolution)",
+              0.001, 10.0),
         *P.DRIVE, *P.VELOCITY_WINDOW, P.FORCE_READINGS,
     )
     columns: ClassVar[dict[str, str]] = {
         "load_target_n": "N", "load_n": "N", "load_sigma_n": "N", "velocity_m_s": "m/s",
         "velocity_sigma_m_s": "m/s", "spread_m_s": "m/s", "preload_n": "N",
-        "frequency_hz": "Hz", "vpp_v": "V", "offset_v": "V", "operator_override": "1",
+        "frequency_hz": "Hz", "vpp_v": "V", "offset_v": "V",
     }
 
     def planned_points(self) -> int:
@@ -50,8 +53,7 @@ class Mechanical(Protocol):
 
     def setup(self, bench) -> None:
         bench.drive.off()
-        self.preload_override = bool(bench.operator.set_preload(self.preload_n,
-                                                                bench.load_cell.force_n))
+        bench.operator.set_preload(self.preload_n, bench.load_cell.force_n)
         self.preload_read_n, _ = mean_force(bench, self.force_readings)
 
     def next_point(self, index: int, done) -> dict[str, Any] | None:
@@ -65,7 +67,7 @@ class Mechanical(Protocol):
 
     def measure(self, bench, step: dict[str, Any]) -> Point:
         bench.drive.off()
-        load_override = bool(bench.operator.set_load(step["load_n"], bench.load_cell.force_n))
+        bench.operator.set_load(step["load_n"], bench.load_cell.force_n, self.load_tolerance_n)
         bench.drive.apply(self.frequency_hz, self.vpp_v, self.offset_v, self.phase_deg)
         v = encoder_velocity(bench, settle_s=self.settle_s, window_s=self.window_s,
                              interval_s=self.interval_s)
@@ -75,18 +77,14 @@ class Mechanical(Protocol):
                       "velocity_m_s": v.mean_m_s, "velocity_sigma_m_s": v.sigma_m_s,
                       "spread_m_s": v.spread_m_s, "preload_n": self.preload_read_n,
                       "frequency_hz": self.frequency_hz, "vpp_v": self.vpp_v,
-                      "offset_v": self.offset_v,
-                      "operator_override": float(self.preload_override or load_override)})
+                      "offset_v": self.offset_v})
 
     def teardown(self, bench) -> None:
-        bench.operator.set_load(0.0, bench.load_cell.force_n)
+        bench.operator.set_load(0.0, bench.load_cell.force_n, self.load_tolerance_n)
 
     def summarize(self, points) -> dict[str, Any]:
         """Stall force and no-load speed from the measured loads (not the targets)."""
-        from labrig.protocols.preload import operator_overrides
-
-        return {**stall_point(points["load_n"].to_numpy(), points["velocity_m_s"].to_numpy()),
-                **operator_overrides(points)}
+        return stall_point(points["load_n"].to_numpy(), points["velocity_m_s"].to_numpy())
 
 
 def stall_point(load_n: np.ndarray, velocity_m_s: np.ndarray) -> dict[str, Any]:

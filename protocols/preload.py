@@ -44,7 +44,7 @@ class PreloadSpeed(Protocol):
     columns: ClassVar[dict[str, str]] = {
         "preload_target_n": "N", "preload_n": "N", "preload_sigma_n": "N", "direction": "1",
         "velocity_m_s": "m/s", "velocity_sigma_m_s": "m/s", "spread_m_s": "m/s",
-        "frequency_hz": "Hz", "vpp_v": "V", "offset_v": "V", "operator_override": "1",
+        "frequency_hz": "Hz", "vpp_v": "V", "offset_v": "V",
     }
 
     def check(self) -> None:
@@ -71,13 +71,11 @@ class PreloadSpeed(Protocol):
 
     def setup(self, bench) -> None:
         self.preload_set_n = None  # what the operator last set (None: not yet in this process)
-        self.preload_override = False  # the operator accepted it outside the tolerance
 
     def measure(self, bench, step: dict[str, Any]) -> Point:
         if self.preload_set_n != step["preload_n"]:
             bench.drive.off()
-            self.preload_override = bool(
-                bench.operator.set_preload(step["preload_n"], bench.load_cell.force_n))
+            bench.operator.set_preload(step["preload_n"], bench.load_cell.force_n)
             self.preload_set_n = step["preload_n"]
         preload, preload_sigma = mean_force(bench, self.force_readings)
         bench.drive.apply(self.frequency_hz, self.vpp_v, self.offset_v,
@@ -89,25 +87,14 @@ class PreloadSpeed(Protocol):
                       "preload_sigma_n": preload_sigma, "direction": float(step["direction"]),
                       "velocity_m_s": v.mean_m_s, "velocity_sigma_m_s": v.sigma_m_s,
                       "spread_m_s": v.spread_m_s, "frequency_hz": self.frequency_hz,
-                      "vpp_v": self.vpp_v, "offset_v": self.offset_v,
-                      "operator_override": float(self.preload_override)})
+                      "vpp_v": self.vpp_v, "offset_v": self.offset_v})
 
     def summarize(self, points) -> dict[str, Any]:
-        """The fastest forward point at its measured preload (not its target); the number of
-        points whose setting the operator accepted outside the tolerance, if any."""
-        out: dict[str, Any] = operator_overrides(points)
+        """The fastest forward point at its measured preload (not its target)."""
         fwd = points[points["direction"] > 0]
         if fwd.empty:
-            return out
+            return {}
         best = fwd.loc[fwd["velocity_m_s"].idxmax()]
         return {"best_preload_n": float(best["preload_n"]),
-                "best_velocity_m_s": float(best["velocity_m_s"]), **out}
-
-
-def operator_overrides(points) -> dict[str, Any]:
-    """``{"operator_overrides": n}`` when ``n`` > 0 points were set by an explicit override."""
-    if "operator_override" not in points:
-        return {}
-    n = int((points["operator_override"].fillna(0) > 0).sum())
-    return {"operator_overrides": n} if n else {}
+                "best_velocity_m_s": float(best["velocity_m_s"])}
 

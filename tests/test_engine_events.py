@@ -59,7 +59,9 @@ def test_each_event_once_and_the_archive_has_the_point_first(bench, tmp_path):
         trace = stored.trace(1)
     assert [e.kind for e in seen] == ["started", "point", "point", "point", "finished"]
     start = seen[0].start
-    assert start.columns == dict(proto.columns)
+    # the protocol's columns, then the engine's record of the operator's steps
+    from labrig.run.manual import OPERATOR_COLUMNS
+    assert start.columns == {**proto.columns, **OPERATOR_COLUMNS}
     assert start.trace_channels == {"velocity_m_s": "m/s"}
     assert start.mode == "sim" and start.resumed is False and "33522B" in start.identities["generator"]
     point = seen[2].point

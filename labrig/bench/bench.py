@@ -24,7 +24,9 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from labrig.bench import registry
 from labrig.bench.file import BenchConfig, load_bench
-from labrig.bench.operator import Operator, SimulatedOperator, TerminalOperator
+import numpy as np
+
+from labrig.bench.operator import Operator, ServedHands, SimulatedOperator, TerminalOperator
 from labrig.bench.registry import DriverContext, EmulatorContext, InstrumentSpec
 from labrig.instrument import Instrument, connect_instruments
 from labrig.roles import ROLE_INTERFACES, BenchView
@@ -168,6 +170,7 @@ class Bench:
                 inst.close()
             except Exception:  # noqa: BLE001
                 pass
+        close_hands(self.operator)
 
     def __enter__(self) -> Bench:
         return self
@@ -215,6 +218,75 @@ def build_emulators(config: BenchConfig, world: SimWorld) -> Emulators:
     return out
 
 
+#: bench time a simulated person takes per adjustment (s): virtual time in-process, wall time on a
+#: served bench (where it only lets the served world's clock move on)
+SECONDS_PER_TRY = {"sim": 2.0, "served": 0.02}
+
+
+def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
+                  world: SimWorld | None) -> Operator:
+    """The operator ``[operator] kind`` asks for, acting on the bench's hands: the simulated
+    world in-process, or the control port of a served bench (``[operator] control``; with
+    ``--sim`` the in-process world replaces it as it replaces every served instrument).
+    ``ValueError`` naming the key and the kinds when the bench cannot give that operator."""
+    from labrig.bench.file import OPERATOR_KINDS
+
+    op = config["operator"]
+    kind, control = op["kind"], op["control"]
+    where = f"bench file {config.source}: [operator]"
+    hands: Any = world
+    if not simulated and control:
+        hands = served_hands(control, op["control_timeout_s"], where)
+    if kind == "auto":
+        kind = "terminal" if hands is None else ("simulated" if simulated else "served")
+    if kind == "terminal":
+        return TerminalOperator(hands=hands)
+    if kind == "served" and not simulated and not control:
+        raise ValueError(f"{where} kind = 'served' needs [operator] control, the control port "
+                         f"of a bench served by `labrig sim serve --write-bench` (kinds: "
+                         f"{list(OPERATOR_KINDS)})")
+    if hands is None:
+        raise ValueError(f"{where} kind = {kind!r} needs a simulated bench to act on: run with "
+                         f"--sim, or give [operator] control (a served bench's control port); "
+                         f"on a real bench use kind = 'terminal' (kinds: {list(OPERATOR_KINDS)})")
+    rng = world.rng if world is not None else np.random.default_rng(config["bench"]["seed"])
+    return SimulatedOperator(hands, clock, rng, setting_error_n=op["setting_error_n"],
+                             seconds_per_try=SECONDS_PER_TRY["sim" if simulated else "served"])
+
+
+def close_hands(operator: Operator) -> None:
+    """Close the served control port an operator holds (if any)."""
+    hands = getattr(operator, "hands", None)
+    if isinstance(hands, ServedHands):
+        try:
+            hands.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def served_hands(resource: str, timeout_s: float, where: str) -> ServedHands:
+    """The served bench's mechanics at ``resource`` (its control port), identified once."""
+    from labrig.sim.hands import IDENTITY
+    from labrig.transport.visa import VisaTransport
+
+    try:
+        transport = VisaTransport(resource, timeout_s=timeout_s, name=default_name("operator"))
+    except Exception as exc:  # noqa: BLE001 - name the key
+        raise ConnectionError(f"{where} control = {resource!r}: cannot reach the served "
+                              f"bench's control port: {exc}") from exc
+    hands = ServedHands(transport, f"[operator] control")
+    try:
+        ident = hands.identify()
+    except BaseException:
+        transport.close()
+        raise
+    if ident != IDENTITY:
+        transport.close()
+        raise ConnectionError(f"{where} control = {resource!r} answers *IDN? with {ident!r}, "
+                              f"not a served bench's control port ({IDENTITY!r})")
+    return hands
+
+
 def _open(section: str, key: str, make: Callable[[], Transport]) -> Transport:
     try:
         t = make()
@@ -254,8 +326,6 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
         world = build_world(config, clock)
         emulators = build_emulators(config, world)
         transports = {n: LoopbackTransport(e, name=default_name(n)) for n, e in emulators.items()}
-        operator: Operator = SimulatedOperator(world, clock, world.rng,
-                                               setting_error_n=config["operator"]["setting_error_n"])
     else:
         clock = RealClock()
         try:
@@ -267,7 +337,12 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
             for t in transports.values():
                 t.close()
             raise
-        operator = TerminalOperator()
+    try:
+        operator = make_operator(config, simulated, clock, world)
+    except BaseException:
+        for t in transports.values():
+            t.close()
+        raise
     parts: dict[str, Any] = {}
     try:
         for s in order:
@@ -284,6 +359,7 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
     except BaseException:
         for t in transports.values():
             t.close()
+        close_hands(operator)
         raise
     bench = Bench(config, "sim" if simulated else "bench", clock, operator,
                   {s: parts[s] for s in chosen}, world, emulators)

@@ -26,6 +26,8 @@ __all__ = ["REQUIRED", "CORE_SCHEMA", "BenchConfig", "default_bench_path", "load
            "parse_bench", "schema", "section_defaults", "resource_keys"]
 
 NUMBER = (int, float)
+#: the values of ``[operator] kind``
+OPERATOR_KINDS = ("auto", "terminal", "simulated", "served")
 
 #: the sections that are not instruments: section -> key -> Key
 CORE_SCHEMA: dict[str, dict[str, Key]] = {
@@ -37,8 +39,15 @@ CORE_SCHEMA: dict[str, dict[str, Key]] = {
         "steps_per_cycle": Key(int, 400, "simulation: time steps per drive cycle", lo=1),
     },
     "operator": {
-        "kind": Key(str, "terminal", "'terminal' (a person) or 'simulated'",
-                    choices=("terminal", "simulated")),
+        "kind": Key(str, "auto", "who does the manual steps: 'terminal' (a person prompted at "
+                    "the terminal), 'simulated' (a simulated person on a simulated bench), "
+                    "'served' (a simulated person on the served bench of [operator] control), "
+                    "'auto' (simulated on a simulated bench, served with [operator] control, "
+                    "terminal otherwise)", choices=OPERATOR_KINDS),
+        "control": Key(str, "", "the control port of a bench served by `labrig sim serve` "
+                       "(preload screw, load weights; a VISA TCPIP SOCKET resource); '' for none"),
+        "control_timeout_s": Key(NUMBER, 2.0, "I/O timeout of the control port", "s", lo=0.01,
+                                 hi=600.0),
         "setting_error_n": Key(NUMBER, 0.05, "simulation: 1-sigma error of one adjustment",
                                "N", lo=0),
     },

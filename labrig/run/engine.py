@@ -34,6 +34,7 @@ raised in one aborts it).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import signal
@@ -44,6 +45,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, TextIO
 
+from labrig.roles import BenchView
+from labrig.run.manual import OPERATOR_COLUMNS, OperatorAborted, RecordingOperator, count_overrides
 from labrig.run.protocol import Point, PointTable, Protocol, protocol_class
 
 __all__ = ["RunEngine", "RunEvent", "RunStart", "RunResult", "RunAborted", "PointTable",
@@ -225,7 +228,7 @@ class RunEngine:
         if resume is not None:
             return self.resume(resume, protocol=protocol.name)
         return self._execute(protocol, self._next_name(),
-                             PointTable(protocol.columns), resumed=False)
+                             PointTable(run_columns(protocol)), resumed=False)
 
     def resume(self, run: str | None = None, *, protocol: str | None = None) -> RunResult:
         """Continue the interrupted archive run ``run`` (default: the newest one, see
@@ -240,7 +243,7 @@ class RunEngine:
         if stored.status not in RESUMABLE:
             raise ValueError(f"run {stored.name} is already {stored.status}; nothing to resume")
         proto = protocol_class(stored.protocol).from_values(stored.parameters)
-        done = PointTable.from_frame(stored.points, proto.columns)
+        done = PointTable.from_frame(stored.points, run_columns(proto))
         return self._execute(proto, stored.name, done, resumed=True)
 
     def _execute(self, protocol: Protocol, name: str, done: PointTable, *,
@@ -250,7 +253,7 @@ class RunEngine:
         clock = bench.clock
         total = protocol_total(protocol)
         index = len(done)
-        start = RunStart(parameters=dict(protocol.values), columns=dict(protocol.columns),
+        start = RunStart(parameters=dict(protocol.values), columns=run_columns(protocol),
                          trace_channels=(None if protocol.trace_channels is None
                                          else dict(protocol.trace_channels)),
                          mode=bench.mode, bench_text=bench.config.text,
@@ -264,6 +267,9 @@ class RunEngine:
         status, error = "complete", ""
         summary: dict[str, Any] = {}
         view = bench.for_protocols()  # protocols see the six roles, not the world or drivers
+        operator = RecordingOperator(view.operator)  # every manual step recorded, and checked
+        view = BenchView(drive=view.drive, encoder=view.encoder, load_cell=view.load_cell,
+                         vibrometer=view.vibrometer, operator=operator, clock=view.clock)
         with _SignalGuard():
             try:
                 plog.info("%s: setup", name)
@@ -271,6 +277,7 @@ class RunEngine:
                 while (step := protocol.next_point(index, done)) is not None:
                     plog.info("%s: point %d: %s", name, index, step)
                     point: Point = protocol.measure(view, step)
+                    point = with_operator_values(point, operator)
                     plog.info("%s: point %d measured: %s", name, index, point.values)
                     self._emit(RunEvent("point", name, protocol.name, index, total,
                                         point.values, bench_time_s=clock.now_s(),
@@ -279,7 +286,7 @@ class RunEngine:
                     index += 1
                 plog.info("%s: teardown", name)
                 protocol.teardown(view)
-            except (KeyboardInterrupt, RunAborted):
+            except (KeyboardInterrupt, RunAborted, OperatorAborted):
                 status, error = "aborted", tb.format_exc()
             except Exception:  # noqa: BLE001 - any failure: hardware first, then record it
                 status, error = "failed", tb.format_exc()
@@ -287,7 +294,8 @@ class RunEngine:
                 problems = bench.safe_state()
             if status == "complete":
                 try:
-                    summary = protocol.summarize(done.frame())
+                    frame = done.frame()
+                    summary = {**protocol.summarize(frame), **count_overrides(frame)}
                 except Exception:  # noqa: BLE001 - a summary bug must not lose the run
                     error = tb.format_exc()
             if problems:
@@ -327,6 +335,18 @@ def resume_run(path: str | os.PathLike[str], *, bench_file: str | Path | None = 
             return engine.resume(name)
     finally:
         bench.close()
+
+
+def run_columns(protocol: Protocol) -> dict[str, str]:
+    """A run's point columns (name -> unit): the protocol's, then the operator's record
+    (:data:`labrig.run.manual.OPERATOR_COLUMNS`)."""
+    return {**protocol.columns, **OPERATOR_COLUMNS}
+
+
+def with_operator_values(point: Point, operator: RecordingOperator) -> Point:
+    """``point`` with the manual settings in effect (the engine's record overrides any value a
+    protocol put in those columns)."""
+    return dataclasses.replace(point, values={**point.values, **operator.point_values()})
 
 
 def protocol_total(protocol: Protocol) -> int | None:
