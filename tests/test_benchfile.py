@@ -42,14 +42,18 @@ def test_unreachable_port_is_named(tmp_path, capsys):
     for key, value in (('resource = "sim"', 'resource = "TCPIP0::127.0.0.1::1::SOCKET"'),
                        ('controller = "sim"', 'controller = "/dev/null-no-such-port"'),
                        ('scope = "sim"', 'scope = "TCPIP0::127.0.0.1::1::SOCKET"'),
-                       ('port = "sim"', 'port = "/dev/null-no-such-port"')):
+                       ('port = "sim"', 'port = "/dev/null-no-such-port"'),
+                       ('kind = "simulated"', 'kind = "terminal"')):
         text = text.replace(key, value)
     path = tmp_path / "lab.toml"
     path.write_text(text)
     with pytest.raises(ConnectionError, match=r"\[generator\] resource"):
         connect(path)
     assert main(["bench", "check", "--bench", str(path)]) == 2
-    assert "cannot reach [generator] resource" in capsys.readouterr().err
+    err = capsys.readouterr().err  # one pass: every unreachable instrument named by its key
+    for key in ("[generator] resource", "[vibrometer] controller", "[vibrometer] scope",
+                "[load_cell] port", "[encoder] port"):
+        assert key in err
 
 
 def test_sim_flag_on_a_real_bench_file_uses_emulators():

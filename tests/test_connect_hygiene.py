@@ -131,8 +131,9 @@ def test_bench_check_after_garbage_on_every_instrument_exits_cleanly(served_benc
     assert main(["bench", "check", "--bench", str(bench_file)]) == 0
     captured = capsys.readouterr()
     assert "Traceback" not in captured.err
-    for name in ("generator", "scope", "load_cell", "encoder", "vibrometer_controller"):
-        assert name in captured.out
+    lines = {line.split()[0]: line for line in captured.out.splitlines()[1:]}
+    for section in ("[generator]", "[vibrometer]", "[load_cell]", "[encoder]"):
+        assert "FAILED" not in lines[section]
     assert list(emulators.generator.errors) == [] and list(emulators.scope.errors) == []
 
 
@@ -145,3 +146,4 @@ def test_bench_check_with_a_silent_instrument_is_a_one_line_error(served_bench, 
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert err.startswith("labrig: error: ") and "load cell" in err and "timeout" in err
+    assert "[load_cell] port" in err and err.count("\n") == 1

@@ -113,8 +113,10 @@ def test_labrig_drivers_reach_the_served_bench(served, capsys):
     assert main(["bench", "check", "--bench", str(bench_file)]) == 0
     out = capsys.readouterr().out
     assert "(bench," in out  # real transports, not the in-process loopback
-    for name in ("generator", "scope", "load_cell", "encoder", "vibrometer_controller"):
-        assert name in out
+    lines = {line.split()[0]: line for line in out.splitlines()[1:]}
+    for section in ("[generator]", "[vibrometer]", "[load_cell]", "[encoder]", "[operator]"):
+        assert "FAILED" not in lines[section]
+    assert "TCPIP0::127.0.0.1::" in lines["[operator]"]  # the served mechanics' control port
 
 
 def test_stock_drivers_talk_to_labrig_sim_serve(served):

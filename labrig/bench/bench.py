@@ -223,32 +223,42 @@ def build_emulators(config: BenchConfig, world: SimWorld) -> Emulators:
 SECONDS_PER_TRY = {"sim": 2.0, "served": 0.02}
 
 
-def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
-                  world: SimWorld | None) -> Operator:
-    """The operator ``[operator] kind`` asks for, acting on the bench's hands: the simulated
-    world in-process, or the control port of a served bench (``[operator] control``; with
-    ``--sim`` the in-process world replaces it as it replaces every served instrument).
-    ``ValueError`` naming the key and the kinds when the bench cannot give that operator."""
+def operator_kind(config: BenchConfig, simulated: bool) -> str:
+    """The operator ``[operator] kind`` asks for on this bench (``auto`` resolved), checked
+    before anything is connected: ``ValueError`` naming the key and the kinds when the bench
+    cannot give it (a simulated person needs a simulated bench or a served one's control port)."""
     from labrig.bench.file import OPERATOR_KINDS
 
     op = config["operator"]
     kind, control = op["kind"], op["control"]
     where = f"bench file {config.source}: [operator]"
-    hands: Any = world
-    if not simulated and control:
-        hands = served_hands(control, op["control_timeout_s"], where)
+    hands = simulated or bool(control)
     if kind == "auto":
-        kind = "terminal" if hands is None else ("simulated" if simulated else "served")
-    if kind == "terminal":
-        return TerminalOperator(hands=hands)
+        return "terminal" if not hands else ("simulated" if simulated else "served")
     if kind == "served" and not simulated and not control:
         raise ValueError(f"{where} kind = 'served' needs [operator] control, the control port "
                          f"of a bench served by `labrig sim serve --write-bench` (kinds: "
                          f"{list(OPERATOR_KINDS)})")
-    if hands is None:
+    if kind != "terminal" and not hands:
         raise ValueError(f"{where} kind = {kind!r} needs a simulated bench to act on: run with "
                          f"--sim, or give [operator] control (a served bench's control port); "
                          f"on a real bench use kind = 'terminal' (kinds: {list(OPERATOR_KINDS)})")
+    return kind
+
+
+def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
+                  world: SimWorld | None) -> Operator:
+    """The operator of :func:`operator_kind`, acting on the bench's hands: the simulated world
+    in-process, or the control port of a served bench (``[operator] control``; with ``--sim``
+    the in-process world replaces it, as it replaces every served instrument)."""
+    op = config["operator"]
+    kind = operator_kind(config, simulated)
+    hands: Any = world
+    if not simulated and op["control"]:
+        hands = served_hands(op["control"], op["control_timeout_s"],
+                             f"bench file {config.source}: [operator]")
+    if kind == "terminal":
+        return TerminalOperator(hands=hands)
     rng = world.rng if world is not None else np.random.default_rng(config["bench"]["seed"])
     return SimulatedOperator(hands, clock, rng, setting_error_n=op["setting_error_n"],
                              seconds_per_try=SECONDS_PER_TRY["sim" if simulated else "served"])
@@ -274,7 +284,7 @@ def served_hands(resource: str, timeout_s: float, where: str) -> ServedHands:
     except Exception as exc:  # noqa: BLE001 - name the key
         raise ConnectionError(f"{where} control = {resource!r}: cannot reach the served "
                               f"bench's control port: {exc}") from exc
-    hands = ServedHands(transport, f"[operator] control")
+    hands = ServedHands(transport, "[operator] control")
     try:
         ident = hands.identify()
     except BaseException:
@@ -317,6 +327,7 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
         if mixed:
             raise ValueError(f"bench file {config.source}: {mixed} say 'sim' on a real bench; "
                              "give every instrument's resource, or run with --sim")
+    operator_kind(config, simulated)  # a bench that cannot give this operator: refused first
     chosen = {s: config.spec(s) for s in config.models}
     order = registry.build_order(chosen)
     world = emulators = None
@@ -364,7 +375,12 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
     bench = Bench(config, "sim" if simulated else "bench", clock, operator,
                   {s: parts[s] for s in chosen}, world, emulators)
     log.info("connect hygiene: %s", ", ".join(bench.instruments()))
-    problems = connect_instruments(bench.instruments()) or bench.safe_state()  # clean, safe
+    where = {ep.name: f"[{s}] {ep.resource_key} = {config[s][ep.resource_key]!r}"
+             for s in chosen for ep in chosen[s].endpoints}
+    problems = [f"{where.get(name, name)}: {problem.partition(': ')[2]}"
+                for name, inst in bench.instruments().items()
+                for problem in connect_instruments({name: inst})]
+    problems = problems or bench.safe_state()  # clean, then safe
     if problems:
         bench.close()
         raise ConnectionError("bench: instruments not answering: " + "; ".join(problems))

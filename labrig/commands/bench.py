@@ -14,9 +14,13 @@ if TYPE_CHECKING:  # pragma: no cover
 def register(sub: argparse._SubParsersAction) -> None:
     b = sub.add_parser("bench", help="bench files and instruments")
     bsub = b.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
-    check = bsub.add_parser("check", help="connect to every instrument; print identity and a reading")
+    check = bsub.add_parser("check", help="try every instrument: one line each (section, model, "
+                            "resource, identity and a reading, or the fault); exit 2 if any "
+                            "failed")
     check.add_argument("--bench", help="bench file (default: the embedded simulated bench)")
     check.add_argument("--sim", action="store_true", help="use emulators for every instrument")
+    check.add_argument("--json", action="store_true",
+                       help="print the results as JSON (one object per instrument)")
     check.add_argument("--wire-log", metavar="FILE",
                        help="log every byte to and from each instrument to FILE (appended)")
     check.set_defaults(func=check_command)
@@ -48,16 +52,27 @@ def check_command(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from labrig.bench import connect
+    import json
 
-    with connect(args.bench, sim=True if args.sim else None) as bench:
-        print(f"bench: {bench.config['bench']['name']} ({bench.mode}, {bench.config.source})")
-        print("  models: " + ", ".join(f"[{s}] {m}" for s, m in bench.config.models.items()))
-        for name, ident in bench.identities().items():
-            print(f"  {name:<22} {ident}")
-        print("  readings:")
-        for section, reading in bench.readings().items():
-            print(f"    {section:<20} {reading}")
+    from labrig.bench.check import check_bench
+
+    config, mode, results = check_bench(args.bench, sim=True if args.sim else None)
+    failed = [r for r in results if not r.ok]
+    if args.json:
+        print(json.dumps({"bench": config["bench"]["name"], "source": config.source,
+                          "mode": mode, "ok": not failed,
+                          "instruments": [r.as_dict() for r in results]}, indent=2))
+    else:
+        print(f"bench: {config['bench']['name']} ({mode}, {config.source})")
+        width = max(len(r.section) for r in results) + 2
+        for r in results:
+            answer = (r.identity + (f" | {r.reading}" if r.reading else "") if r.ok
+                      else f"FAILED: {r.error}")
+            print(f"  {'[' + r.section + ']':<{width}} {r.model:<22} {r.resource}  {answer}")
+    if failed:
+        print(f"labrig: error: bench check: {len(failed)} of {len(results)} instruments "
+              f"failed: " + "; ".join(r.error for r in failed), file=sys.stderr)
+        return 2
     return 0
 
 
@@ -78,10 +93,18 @@ def models_command(args: argparse.Namespace) -> int:
     return 0
 
 
+#: the name ``labrig sim serve`` gives the control port of the bench's mechanics
+HANDS = "operator"
+
+
 def served_bench_text(config: BenchConfig, resources: dict[str, str]) -> str:
     """A bench file equal to ``config`` but with every resource pointing at the served emulators
-    (``resources``: endpoint name -> resource string) and a terminal operator."""
-    replace = {("operator", "kind"): "terminal"}
+    (``resources``: endpoint name -> resource string) and, when ``resources`` has the control
+    port (:data:`HANDS`), a served operator using it (``[operator] kind = "served"``)."""
+    replace: dict[tuple[str, str], object] = {("operator", "kind"): "terminal"}
+    if HANDS in resources:
+        replace[("operator", "kind")] = "served"
+        replace[("operator", "control")] = resources[HANDS]
     for section in config.models:
         for ep in config.spec(section).endpoints:
             replace[(section, ep.resource_key)] = resources[ep.name]
@@ -103,17 +126,20 @@ def serve_command(args: argparse.Namespace) -> int:
     from labrig.bench.serve import serve_all
     from labrig.run.clock import RealClock
 
+    from labrig.sim.hands import HandsEmulator
+
     config = load_bench(args.bench)
     world = build_world(config, RealClock())
     emulators = build_emulators(config, world)
     kinds = {ep.name: ep.serve_kind for s in config.models for ep in config.spec(s).endpoints}
-    group = serve_all({n: (e, kinds[n]) for n, e in emulators.items()}, host=args.host,
-                      max_clients=args.max_clients)
+    served = {n: (e, kinds[n]) for n, e in emulators.items()}
+    served[HANDS] = (HandsEmulator(world), "tcp")  # the preload screw and the load weights
+    group = serve_all(served, host=args.host, max_clients=args.max_clients)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        for name in emulators:
+        for name in served:
             print(f"{name} {group[name]}")
         if args.write_bench:
             with open(args.write_bench, "w") as fh:
