@@ -174,6 +174,9 @@ class PiezoDrive:
         self.armed = False
         self.applied: tuple[float, float, float, float] | None = None  # f, vpp, offset, phase
         self._burst_configured = False
+        # a generator found in burst mode (left so by an earlier session) would stay silent:
+        # the first apply() of this session leaves burst mode whatever it finds
+        self._burst_state_unknown = True
 
     @property
     def gain_v_per_v(self) -> float:
@@ -245,7 +248,7 @@ class PiezoDrive:
         gen_vpp, gen_offset = self.check_levels(vpp, offset_v)
         if not self.armed:
             self.arm()
-        if self._burst_configured:
+        if self._burst_configured or self._burst_state_unknown:
             self.continuous()
         self.generator.configure_quadrature_pair(f, gen_vpp, gen_offset, p)
         self.applied = (f, float(vpp), float(offset_v), p)
@@ -276,6 +279,7 @@ class PiezoDrive:
         for c in self.channels:
             self.generator.ch[c].burst_enabled = False
         self._burst_configured = False
+        self._burst_state_unknown = False
 
     def off(self) -> None:
         """Generator safe state: outputs off, minimum amplitude, offset at rest (0 V if the

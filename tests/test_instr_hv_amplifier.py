@@ -190,7 +190,10 @@ def test_arm_fails_when_limits_do_not_read_back():
 def test_apply_paper_drive_transcript():
     # the paper's 100 Vpp on +50 V at 3.5 kHz, 90 degrees: 5 Vpp on 2.5 V at the generator
     pairs = arm_pairs(b"0", b"6", b"0.002", b"+0.000000000000000E+00",
-                      b"+6.000000000000000E+00") + quadrature_pairs(b"3500", b"5", b"2.5", b"90")
+                      b"+6.000000000000000E+00")
+    # the first apply of a session leaves burst mode, whatever an earlier session left
+    pairs += [*w(b"SOUR1:BURS:STAT OFF"), *w(b"SOUR2:BURS:STAT OFF")]
+    pairs += quadrature_pairs(b"3500", b"5", b"2.5", b"90")
     with expected_protocol(Keysight33500B, pairs) as gen:
         d = PiezoDrive(gen, amp(), 0.0, 120.0)
         d.apply(3500.0, 100.0, 50.0)
