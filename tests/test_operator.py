@@ -164,3 +164,158 @@ def test_terminal_operator_on_a_pty_refreshes_and_aborts_when_the_terminal_close
     finally:
         typed.join()
         stdin.close()
+
+
+# -- the engine records every manual step, for every protocol ------------------------------------
+
+import types  # noqa: E402
+
+from labrig.run.manual import OPERATOR_COLUMNS, RecordingOperator  # noqa: E402
+
+
+def _run(tmp_path, name, values, operator=None, bench_file=None, seed=4):
+    bench = connect(bench_file, seed=seed)
+    try:
+        if operator is not None:
+            bench.operator = operator(bench)
+        with store.open(tmp_path / f"{name}.h5", "a") as archive:
+            result = RunEngine(bench, archive, progress=False).run(
+                get(name).from_values(values))
+        outputs = [bench.emulators.generator.signal(c).on for c in (1, 2)]
+    finally:
+        bench.close()
+    with store.open(tmp_path / f"{name}.h5") as archive:
+        run = archive.runs[0]
+        stored = types.SimpleNamespace(status=run.status, points=run.points,
+                                       traceback=run.traceback)
+    return result, stored, outputs
+
+
+@pytest.mark.parametrize("name, values", [
+    ("frequency_speed", {"preload_n": 6.0, "n_frequencies": 2, **FAST}),
+    ("step_resolution", {"preload_n": 6.0, "cycles_list": "5", "repeats": 2}),
+    ("mechanical", {"preload_n": 6.0, "load_max_n": 0.05, **FAST}),
+])
+def test_an_override_in_setup_is_recorded_with_every_point(tmp_path, name, values):
+    # the person types 'override' at the first prompt: the world stays at its 4 N rest
+    def terminal(bench):
+        return TerminalOperator(stdin=io.StringIO("override\n" + "\n" * 20),
+                                stdout=io.StringIO(), hands=bench.world)
+
+    result, run, _ = _run(tmp_path, name, values, terminal)
+    points = run.points
+    assert run.status == "complete"
+    assert set(OPERATOR_COLUMNS) <= set(points.columns)
+    assert (points["operator_override"] == 1.0).all()
+    assert (points["preload_setting_target_n"] == 6.0).all()
+    assert (points["preload_setting_tolerance_n"] == 0.1).all()
+    # the reading the person accepted: the load cell at the 4 N rest, 0.1 N display
+    assert (abs(points["preload_setting_reading_n"] - 4.0) <= 0.2).all()
+    assert result.summary["operator_overrides"] == len(points)
+
+
+def test_a_step_out_of_tolerance_without_override_stops_the_run(tmp_path):
+    class Careless:
+        """Says it is done (no override) whatever the load cell reads."""
+
+        def set_preload(self, target_n, read_force_n, tolerance_n=0.1):
+            read_force_n()
+            return False
+
+        def set_load(self, target_n, read_force_n, tolerance_n=0.02):
+            return False
+
+        def notify(self, message):
+            pass
+
+    result, run, outputs = _run(tmp_path, "frequency_speed",
+                                {"preload_n": 8.0, "n_frequencies": 2, **FAST},
+                                lambda bench: Careless())
+    assert run.status == result.status == "aborted" and len(run.points) == 0
+    assert "preload set to 8 N (+-0.1) but the load cell reads 4" in run.traceback
+    assert "did not override" in run.traceback
+    assert outputs == [False, False]
+
+
+@pytest.mark.parametrize("key, value, reads", [("setting_error_n", 100.0, None),
+                                               ("noise_n", 1e6, None)])
+def test_a_simulated_operator_that_cannot_reach_the_target_aborts(tmp_path, key, value, reads):
+    from labrig.bench.file import default_bench_path
+
+    text = default_bench_path().read_text()
+    old = {"setting_error_n": "setting_error_n = 0.05", "noise_n": "noise_n = 0.05"}[key]
+    path = tmp_path / "bench.toml"
+    path.write_text(text.replace(old, f"{key} = {value!r}", 1))
+    result, run, outputs = _run(tmp_path, "preload", {"preload_start_n": 4.0,
+                                                      "preload_stop_n": 4.0, **FAST},
+                                bench_file=path)
+    assert run.status == "aborted" and len(run.points) == 0
+    assert "the simulated operator could not set the preload to 4 N (+-0.1) in 8 tries" \
+        in run.traceback
+    assert outputs == [False, False]
+
+
+def test_the_cli_names_the_reason_of_an_aborted_manual_step(tmp_path, capsys):
+    from labrig.bench.file import default_bench_path
+    from labrig.cli import main
+
+    path = tmp_path / "bench.toml"
+    path.write_text(default_bench_path().read_text().replace("setting_error_n = 0.05",
+                                                             "setting_error_n = 100", 1))
+    code = main(["run", "preload", "--bench", str(path), "--out", str(tmp_path / "a.h5"),
+                 "--quiet", "--set", "preload_stop_n=1"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("labrig: error: run-0001 aborted: the simulated operator could not "
+                          "set the preload to 1 N")
+
+
+def test_recording_operator_takes_the_operators_last_reading():
+    readings = iter([3.0, 3.5, 4.02, 9.9])
+
+    class Reads3Times:
+        def set_preload(self, target_n, read_force_n, tolerance_n=0.1):
+            read_force_n(), read_force_n(), read_force_n()
+            return False
+
+    op = RecordingOperator(Reads3Times())
+    assert op.set_preload(4.0, lambda: next(readings)) is False
+    assert op.steps[-1].reading_n == 4.02 and next(readings) == 9.9  # no extra reading
+    values = op.point_values()
+    assert values["preload_setting_reading_n"] == 4.02 and values["operator_override"] == 0.0
+    assert np.isnan(values["load_setting_target_n"])
+
+
+@pytest.mark.parametrize("kind, control, sim, message", [
+    ("simulated", "", False, r"kind = 'simulated' needs a simulated bench.*kinds: \['auto', "
+                             r"'terminal', 'simulated', 'served'\]"),
+    ("served", "", False, r"kind = 'served' needs \[operator\] control.*kinds: \['auto'"),
+    ("bogus", "", True, r"\[operator\] kind = 'bogus' is not one of \['auto', 'terminal', "
+                        r"'simulated', 'served'\]"),
+])
+def test_operator_kind_is_honoured_or_refused_naming_the_kinds(tmp_path, kind, control, sim,
+                                                               message):
+    from labrig.bench.file import default_bench_path
+
+    text = default_bench_path().read_text().replace('kind = "simulated"', f'kind = "{kind}"')
+    if not sim:  # a real bench: nothing may be opened before the refusal
+        text = text.replace('"sim"', '"/dev/no-such-port"')
+    path = tmp_path / "b.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        connect(path, sim=sim or None)
+
+
+@pytest.mark.parametrize("kind, expected", [("terminal", TerminalOperator), ("auto", None),
+                                            ("served", None)])
+def test_operator_kind_on_a_simulated_bench(tmp_path, kind, expected):
+    from labrig.bench.file import default_bench_path
+    from labrig.bench.operator import SimulatedOperator
+
+    text = default_bench_path().read_text().replace('kind = "simulated"', f'kind = "{kind}"')
+    path = tmp_path / "b.toml"
+    path.write_text(text)
+    with connect(path) as bench:
+        want = expected or SimulatedOperator
+        assert type(bench.operator) is want
+        assert bench.operator.hands is bench.world
