@@ -44,14 +44,29 @@ def encoder_velocity(bench, *, settle_s: float, window_s: float, interval_s: flo
 
 
 def mean_force(bench, n: int) -> tuple[float, float]:
-    """Mean of ``n`` load-cell readings and its standard error (N); the standard error is
-    never below the display resolution's rounding error resolution/sqrt(12*n) when the readings
-    are all equal."""
+    """Mean of ``n`` load-cell readings and its standard error (N), see :func:`force_sigma_n`."""
     readings = np.array([bench.load_cell.force_n() for _ in range(n)])
-    sem = float(readings.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+    return float(readings.mean()), force_sigma_n(readings)
+
+
+def force_sigma_n(readings: np.ndarray) -> float:
+    """Standard error (N) of the mean of ``readings`` as an estimate of the true force: the
+    scatter's standard error, and the display's rounding as far as the reading noise does not
+    average it away: ``step/sqrt(12) exp(-2 pi^2 sigma^2/step^2)`` for a display step ``step``
+    and a noise ``sigma`` (from the readings' variance less the rounding's, ``step^2/12``); the
+    term is the whole rounding error for a noiseless display and vanishes for sigma >= step/2.
+    NaN for one reading, 0 when all readings are equal (the step is then unknown: the caller
+    states one reading's error instead)."""
+    n = readings.size
+    if n < 2:
+        return float("nan")
+    var = float(readings.var(ddof=1))
     step = _display_step(readings)
-    floor = step / np.sqrt(12.0 * n) if step else 0.0
-    return float(readings.mean()), max(sem, floor)
+    rounding = 0.0
+    if step > 0:
+        noise_var = max(var - step ** 2 / 12.0, 0.0)
+        rounding = step / np.sqrt(12.0) * float(np.exp(-2.0 * np.pi ** 2 * noise_var / step ** 2))
+    return float(np.sqrt(var / n + rounding ** 2))
 
 
 def _display_step(readings: np.ndarray) -> float:

@@ -82,11 +82,7 @@ class AmplitudeFrequency(P.FrequencySweep, Protocol):
         bench.clock.wait(max(self.settle_cycles / f, self.settle_min_s))
         tr = self.record(bench, f)
         bench.drive.off()
-        resid = tr.velocity_m_s - tr.velocity_amplitude_m_s * np.sin(
-            2 * np.pi * f * tr.t_s + tr.record_velocity_phase_rad)
-        resid -= resid.mean()
-        # standard error of a sine amplitude fitted to n samples of white noise: sigma sqrt(2/n)
-        sigma_v = float(np.std(resid) * np.sqrt(2.0 / max(resid.size, 1)))
+        sigma_v = lockin_sigma_m_s(tr.t_s, tr.velocity_m_s, f)
         values = {"frequency_hz": f, "amplitude_m": tr.amplitude_m,
                   "amplitude_sigma_m": sigma_v / (2 * np.pi * f),
                   "phase_rad": tr.phase_rad if tr.phase_reference == "drive" else float("nan"),
@@ -106,3 +102,39 @@ class AmplitudeFrequency(P.FrequencySweep, Protocol):
             out["band_change_percent"] = float((a[band].max() - a[band].min())
                                                / a[band].mean() * 100)
         return out
+
+
+#: harmonics of the drive fitted out of a record that does not span whole drive cycles
+NOISE_HARMONICS = 20
+
+
+def lockin_sigma_m_s(t_s: np.ndarray, velocity_m_s: np.ndarray, frequency_hz: float) -> float:
+    """Standard error (m/s) of the drive-frequency sine amplitude fitted to a record: the noise
+    left once the mean and the drive's harmonics are taken out, times ``sqrt(2/n)``. The
+    harmonics a foot in partial contact makes are signal, not noise: over whole drive cycles
+    they do not disturb the fundamental's fit, so they do not count in its error. Over whole
+    cycles every harmonic is an FFT bin of its own (all of them are removed); otherwise the
+    first :data:`NOISE_HARMONICS` are fitted out."""
+    n = int(velocity_m_s.size)
+    if n < 4:
+        return float("nan")
+    dt = float(t_s[1] - t_s[0])
+    cycles = frequency_hz * n * dt
+    whole = round(cycles)
+    if whole >= 1 and abs(cycles - whole) <= 1e-6 * cycles:
+        spectrum = np.fft.rfft(velocity_m_s)
+        spectrum[::whole] = 0.0          # the mean and every harmonic of the drive
+        resid = np.fft.irfft(spectrum, n)
+        removed = 2 * ((spectrum.size - 1) // whole) + 1
+    else:
+        k_max = max(1, min(NOISE_HARMONICS, int(0.5 / (dt * frequency_hz)) - 1))
+        phase = 2 * np.pi * frequency_hz * (t_s - t_s[0])
+        columns = [np.ones(n)]
+        for k in range(1, k_max + 1):
+            columns += [np.sin(k * phase), np.cos(k * phase)]
+        design = np.column_stack(columns)
+        coef, *_ = np.linalg.lstsq(design, velocity_m_s, rcond=None)
+        resid = velocity_m_s - design @ coef
+        removed = design.shape[1]
+    dof = max(n - removed, 1)
+    return float(np.sqrt(np.sum(resid ** 2) / dof) * np.sqrt(2.0 / n))

@@ -50,13 +50,19 @@ __all__ = ["QSBEncoder", "QSBEmulator", "QSBRecord", "QSBVersion", "CountUnwrapp
 
 
 
+#: emulator default (and the bench file's): the scale reading's jitter, 1 sigma (m): 0.3 of a 50 nm
+#: count, so that repeated velocity readings scatter as a line fit's standard error states
+DEFAULT_NOISE_M = 1.5e-8
+
+
 def _driver(ctx: DriverContext) -> QSBEncoder:
     return QSBEncoder(ctx.transports["encoder"],
                       resolution_m_per_count=ctx.values["resolution_m_per_count"])
 
 
 def _emulators(ctx: EmulatorContext) -> dict[str, Emulator]:
-    return {"encoder": QSBEmulator(ctx.world, ctx.values["resolution_m_per_count"])}
+    return {"encoder": QSBEmulator(ctx.world, ctx.values["resolution_m_per_count"],
+                                   noise_m=ctx.values["noise_m"])}
 
 
 register(InstrumentSpec(
@@ -68,6 +74,8 @@ register(InstrumentSpec(
         "resolution_m_per_count": Key((int, float), REQUIRED, "scale resolution per 4X count",
                                       "m", lo=0, hi=1, lo_open=True, hi_open=True),
         "timeout_s": Key((int, float), 1.0, "I/O timeout", "s", lo=0, lo_open=True),
+        "noise_m": Key((int, float), DEFAULT_NOISE_M, "simulation: reading jitter of the "
+                       "scale (vibration, interpolation), 1 sigma", "m", lo=0, hi=1e-3),
     },
     endpoints=(Endpoint("encoder", "serial", "port", "baudrate"),),
     driver=_driver, emulator=_emulators, prepare=lambda enc: enc.configure(),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from labrig.emulator import Emulator
 from labrig.instruments.usdigital_qsb.driver import (CLEAR_COUNTER, EOR_CR, EOR_DEFAULT, EOR_LF,
@@ -27,6 +28,12 @@ class QSBEmulator(Emulator):
     ``world.now_s()``, each carrying the count sampled at the poll; at most ``max_backlog``
     (older ones are lost, as in an overflowing buffer). Any command stops a stream.
     Without a world the position is 0 m and the time 0 s.
+
+    ``noise_m`` (1 sigma, m) is the reading's jitter (scale vibration and interpolation: each
+    reading sees the position plus an independent Gaussian draw from ``rng``, the world's random
+    generator by default) before it is counted; 0 gives the bare quantization, whose errors
+    along a steady motion are not independent (a line fit's standard error then overstates the
+    scatter of repeated velocity measurements).
     """
 
     model = "usdigital-qsb"
@@ -34,8 +41,15 @@ class QSBEmulator(Emulator):
 
     def __init__(self, world: PositionWorld | None = None, resolution_m_per_count: float = 1e-6, *,
                  initial_count: int = 0, version_word: int = (12345 << 12) | 0x0E,
-                 bang: bool = True, max_backlog: int = 4096) -> None:
+                 bang: bool = True, max_backlog: int = 4096, noise_m: float = 0.0,
+                 rng: Any = None) -> None:
         super().__init__()
+        if not (math.isfinite(noise_m) and 0 <= noise_m < 1):
+            raise ValueError(f"noise_m = {noise_m!r} m is outside the allowed range [0, 1) m")
+        self.noise_m = float(noise_m)
+        self.rng = rng if rng is not None else getattr(world, "rng", None)
+        if self.noise_m and self.rng is None:
+            raise ValueError("QSBEmulator: noise_m > 0 needs a random generator (rng)")
         if not 0 < resolution_m_per_count < 1:
             raise ValueError(f"resolution_m_per_count = {resolution_m_per_count!r} m is outside "
                              f"the allowed range (0, 1) m")
@@ -67,6 +81,8 @@ class QSBEmulator(Emulator):
 
     def _raw4(self) -> int:
         pos = float(self.world.mover_position_m()) if self.world is not None else 0.0
+        if self.noise_m:
+            pos += float(self.rng.normal(0.0, self.noise_m))
         return math.floor(pos / self.resolution_m_per_count + 0.5)
 
     def counter(self) -> int:
