@@ -54,7 +54,7 @@ def test_model_key_selects_a_registered_model_and_unknown_ones_are_listed():
 def test_unknown_key_lists_the_models_keys_and_model():
     text = replaced("baudrate = 230400", "baudrate = 230400\nbaud = 1")
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['baud'\] in \[encoder\]; allowed: "
-                                         r"\['baudrate', 'model', 'port', "):
+                                         r"\['baudrate', 'model', 'noise_m', 'port', "):
         parse_bench(text, "mine.toml")
 
 
@@ -307,12 +307,11 @@ def test_entry_point_instrument_appears_in_bench_check(acme_distribution):
     done = labrig(env, "bench", "check", "--bench", str(bench_file))
     assert done.returncode == 0, done.stderr
     out = done.stdout
-    assert "[load_cell] acme_g2" in out and "[thermometer] acme_t1" in out
-    assert re.search(r"^  load_cell +ACME,G-2,42$", out, re.M)
-    assert re.search(r"^  thermometer +ACME,T-1,7$", out, re.M)
-    assert re.search(r"^    thermometer +22.50 C$", out, re.M)
+    # one line per instrument: section, model, resource, identity | reading
+    assert re.search(r"^  \[thermometer\] +acme_t1 +\S+ +ACME,T-1,7 \| 22.50 C$", out, re.M)
     # the gauge reads the simulated preload (4 N at the start), to its 0.1 mN
-    assert re.search(r"^    load_cell +gauge 4.0000 N$", out, re.M)
+    assert re.search(r"^  \[load_cell\] +acme_g2 +\S+ +ACME,G-2,42 \| gauge 4.0000 N$", out,
+                     re.M)
     # a plug-in that does not import is skipped with a warning naming it, not fatal
     assert "entry point 'broken' = 'acme_lab.not_there'" in done.stderr
     listing = labrig(env, "bench", "models")

@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, TextIO
 
-from labrig.roles import BenchView
 from labrig.run.manual import OPERATOR_COLUMNS, OperatorAborted, RecordingOperator, count_overrides
 from labrig.run.protocol import Point, PointTable, Protocol, protocol_class
 
@@ -267,9 +266,8 @@ class RunEngine:
         status, error = "complete", ""
         summary: dict[str, Any] = {}
         view = bench.for_protocols()  # protocols see the six roles, not the world or drivers
-        operator = RecordingOperator(view.operator)  # every manual step recorded, and checked
-        view = BenchView(drive=view.drive, encoder=view.encoder, load_cell=view.load_cell,
-                         vibrometer=view.vibrometer, operator=operator, clock=view.clock)
+        operator = RecordingOperator(getattr(view, "operator", None))  # recorded and checked
+        view = recorded_view(view, operator)
         with _SignalGuard():
             try:
                 plog.info("%s: setup", name)
@@ -335,6 +333,38 @@ def resume_run(path: str | os.PathLike[str], *, bench_file: str | Path | None = 
             return engine.resume(name)
     finally:
         bench.close()
+
+
+def recorded_view(view: Any, operator: RecordingOperator) -> Any:
+    """``view`` (what the bench gives protocols) with ``operator`` in place of its operator: a
+    :class:`~labrig.roles.BenchView` stays one; anything else is wrapped in a
+    :class:`RecordedView`."""
+    from labrig.roles import BenchView
+
+    if isinstance(view, BenchView):
+        return BenchView(drive=view.drive, encoder=view.encoder, load_cell=view.load_cell,
+                         vibrometer=view.vibrometer, operator=operator, clock=view.clock)
+    return RecordedView(view, operator)
+
+
+class RecordedView:
+    """The bench a protocol gets, with the operator replaced by the engine's
+    :class:`~labrig.run.manual.RecordingOperator`; every other role is the bench's. Read-only."""
+
+    __slots__ = ("_view", "operator")
+
+    def __init__(self, view: Any, operator: RecordingOperator) -> None:
+        object.__setattr__(self, "_view", view)
+        object.__setattr__(self, "operator", operator)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(object.__getattribute__(self, "_view"), name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"the bench a protocol gets is read-only ({name!r})")
+
+    def __repr__(self) -> str:
+        return f"RecordedView({object.__getattribute__(self, '_view')!r})"
 
 
 def run_columns(protocol: Protocol) -> dict[str, str]:
