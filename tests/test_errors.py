@@ -312,7 +312,8 @@ def _bench_pointing_at(tmp_path: Path, visa: str, serial: str) -> Path:
     for key, value in (('resource = "sim"', f'resource = "{visa}"'),
                        ('controller = "sim"', f'controller = "{serial}"'),
                        ('scope = "sim"', f'scope = "{visa}"'),
-                       ('port = "sim"', f'port = "{serial}"')):
+                       ('port = "sim"', f'port = "{serial}"'),
+                       ('kind = "simulated"', 'kind = "terminal"')):  # a person at a real bench
         text = text.replace(key, value)
     path = tmp_path / "lab.toml"
     path.write_text(text)

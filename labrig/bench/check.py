@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +23,8 @@ from labrig.instrument import Instrument
 from labrig.transport import LoopbackTransport, Transport, default_name
 
 __all__ = ["CheckResult", "check_bench", "fault_text"]
+
+log = logging.getLogger("labrig.bench")
 
 
 @dataclass(frozen=True)
@@ -60,7 +63,7 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
     """Try every instrument of ``config`` (a bench file or its path; ``sim`` as in
     :func:`labrig.bench.connect`). Returns the config, the mode (``sim``/``bench``) and one
     :class:`CheckResult` per section (then one for ``[operator] control`` if set)."""
-    from labrig.bench.bench import build_emulators, build_world
+    from labrig.bench.bench import build_emulators, build_world, operator_kind
     from labrig.run.clock import VirtualClock
 
     if not isinstance(config, BenchConfig):
@@ -97,8 +100,10 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
                     else:
                         t = functools.partial(ep.open, config[s])()
                 except Exception as exc:  # noqa: BLE001
-                    faults.append(f"{where[ep.name]}: {fault_text(exc)}")
+                    faults.append(f"cannot reach {where[ep.name]}: {fault_text(exc)}")
+                    log.warning("[%s] %s: cannot reach: %s", s, ep.resource_key, exc)
                     continue
+                log.info("[%s] %s: opened %r", s, t.name, t)
                 opened[ep.name] = t
                 transports.append(t)
             if faults:
@@ -128,10 +133,18 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
             except Exception as exc:  # noqa: BLE001 - report it, try the next instrument
                 results[s] = CheckResult(s, spec.model, resource, False,
                                          error=f"{stage}: {fault_text(exc)}")
+            log.info("[%s] %s: %s", s, spec.model, "answered" if results[s].ok
+                     else results[s].error)
         out = [results[s] for s in config.models]
         control = config["operator"]["control"]
-        if control and not simulated:
-            out.append(_check_control(config, control))
+        try:
+            operator_kind(config, simulated)
+        except ValueError as exc:
+            out.append(CheckResult("operator", f"kind {config['operator']['kind']}",
+                                   f"control={control or '-'}", False, error=fault_text(exc)))
+        else:
+            if control and not simulated:
+                out.append(_check_control(config, control))
         return config, "sim" if simulated else "bench", out
     finally:
         for inst in instruments:
