@@ -5,7 +5,9 @@ bench file, its model's driver factory builds the part (a driver, or a composite
 vibrometer or the drive chain) on transports opened from the section's resource keys. In
 simulated mode each transport is an in-process loopback carrying the same bytes to the model's
 emulator on one shared :class:`~labrig.sim.world.SimWorld`; on the bench, pyvisa (SCPI
-instruments) and pyserial (serial instruments), with a real clock and a person as operator.
+instruments) and pyserial (serial instruments), with a real clock. The operator is the one
+``[operator] kind`` names (:func:`make_operator`): a person at the terminal, or a simulated one
+on the simulated world or on a served bench's control port.
 
 Protocols get :meth:`Bench.for_protocols`: the six roles of :class:`labrig.roles.ProtocolBench`
 and nothing else, so they cannot tell hardware from simulation. The full :class:`Bench` (world,
@@ -22,10 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from labrig.bench import registry
-from labrig.bench.file import BenchConfig, load_bench
 import numpy as np
 
+from labrig.bench import registry
+from labrig.bench.file import BenchConfig, load_bench
 from labrig.bench.operator import Operator, ServedHands, SimulatedOperator, TerminalOperator
 from labrig.bench.registry import DriverContext, EmulatorContext, InstrumentSpec
 from labrig.instrument import Instrument, connect_instruments

@@ -30,10 +30,18 @@ if TYPE_CHECKING:  # pragma: no cover
     from labrig.emulator import Emulator
 
 _RECV_SIZE = 1 << 16
-#: default longest input line a TCP client may send without a terminator (bytes)
+#: default longest input line a client may send without a terminator (bytes)
 MAX_LINE_BYTES = 1 << 20
+#: default most reply bytes kept for one client that does not read them (bytes): a TCP client
+#: is disconnected beyond it, a pty's unread output is discarded
+MAX_REPLY_BYTES = 64 << 20
 
 log = logging.getLogger("labrig.sim.serve")
+
+
+def _check_reply_limit(max_reply_bytes: int) -> None:
+    if not 1 <= int(max_reply_bytes) <= 1 << 34:
+        raise ValueError(f"max_reply_bytes = {max_reply_bytes!r} is outside [1, 2**34] bytes")
 
 
 class _EmulatorServer:
@@ -168,8 +176,9 @@ class TcpServer(_EmulatorServer):
     beyond ``max_clients`` gets one line saying so and is closed at once. A line longer than
     ``max_line_bytes`` without a terminator is discarded up to its terminator (memory stays
     bounded), the client gets an error line (and an SCPI emulator queues -363 "Input buffer
-    overrun"), and a warning goes to the ``labrig.sim.serve`` logger. A new client starts with
-    no stale reply bytes. When ``emulator.dropped`` becomes true every connection is closed
+    overrun"), and a warning goes to the ``labrig.sim.serve`` logger. A client that lets more
+    than ``max_reply_bytes`` of replies pile up unread is disconnected, with a warning there.
+    A new client starts with no stale reply bytes. When ``emulator.dropped`` becomes true every connection is closed
     (and new ones are closed at once until the fault is cleared).
     """
 
@@ -177,14 +186,17 @@ class TcpServer(_EmulatorServer):
 
     def __init__(self, emulator: Emulator, host: str = "127.0.0.1", port: int = 0, *,
                  lock: Any = None, poll_interval_s: float = 0.01, max_clients: int = 8,
-                 max_line_bytes: int = MAX_LINE_BYTES) -> None:
+                 max_line_bytes: int = MAX_LINE_BYTES,
+                 max_reply_bytes: int = MAX_REPLY_BYTES) -> None:
         if not 0 <= int(port) <= 65535:
             raise ValueError(f"port = {port!r} is outside [0, 65535]")
         if not 1 <= int(max_clients) <= 1024:
             raise ValueError(f"max_clients = {max_clients!r} is outside [1, 1024]")
         if not 1 <= int(max_line_bytes) <= 1 << 31:
             raise ValueError(f"max_line_bytes = {max_line_bytes!r} is outside [1, 2**31] bytes")
+        _check_reply_limit(max_reply_bytes)
         super().__init__(emulator, lock=lock, poll_interval_s=poll_interval_s)
+        self.max_reply_bytes = int(max_reply_bytes)
         self.host = host
         self.max_clients = int(max_clients)
         self.max_line_bytes = int(max_line_bytes)
@@ -342,6 +354,11 @@ class TcpServer(_EmulatorServer):
         for sess in list(self._sessions.values()):
             if sess.out:
                 self._send(sel, sess)
+            if sess.sock in self._sessions and len(sess.out) > self.max_reply_bytes:
+                log.warning("%s port %d: %s does not read its replies: %d bytes unread "
+                            "(max_reply_bytes = %d): disconnected", self.emulator.model,
+                            self.port, sess.peer, len(sess.out), self.max_reply_bytes)
+                self._drop(sel, sess)
 
     def _send(self, sel: selectors.BaseSelector, sess: _Session) -> None:
         try:
@@ -379,14 +396,24 @@ class PtyServer(_EmulatorServer):
 
     ``.port`` is the slave device path (e.g. ``/dev/pts/5``) to open with pyserial. The server
     keeps its own slave descriptor open so a client may close and reopen the port. While
-    ``emulator.dropped`` the device is silent (input ignored, nothing sent).
+    ``emulator.dropped`` the device is silent (input ignored, nothing sent). A line longer than
+    ``max_line_bytes`` without a terminator is discarded up to its terminator, with a warning
+    on the ``labrig.sim.serve`` logger (an SCPI emulator also queues -363); replies nobody
+    reads beyond ``max_reply_bytes`` are discarded, with a warning.
     """
 
     kind = "pty"
 
     def __init__(self, emulator: Emulator, *, lock: Any = None,
-                 poll_interval_s: float = 0.01) -> None:
+                 poll_interval_s: float = 0.01, max_line_bytes: int = MAX_LINE_BYTES,
+                 max_reply_bytes: int = MAX_REPLY_BYTES) -> None:
+        if not 1 <= int(max_line_bytes) <= 1 << 31:
+            raise ValueError(f"max_line_bytes = {max_line_bytes!r} is outside [1, 2**31] bytes")
+        _check_reply_limit(max_reply_bytes)
         super().__init__(emulator, lock=lock, poll_interval_s=poll_interval_s)
+        self.max_line_bytes = int(max_line_bytes)
+        self.max_reply_bytes = int(max_reply_bytes)
+        self._overrun = False
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)             # no echo, no line editing, no CR/LF mapping
         os.set_blocking(self._master, False)
@@ -418,7 +445,7 @@ class PtyServer(_EmulatorServer):
                                 raise
                             data = b""
                         if data:
-                            self._feed(data)
+                            self._feed_bounded(data)
                 if time.monotonic() >= next_poll:
                     self._poll()
                     next_poll = time.monotonic() + self.poll_interval_s
@@ -429,6 +456,32 @@ class PtyServer(_EmulatorServer):
                                | (selectors.EVENT_WRITE if writing else 0), "pty")
         finally:
             sel.close()
+
+    def _feed_bounded(self, data: bytes) -> None:
+        emu = self.emulator
+        if self._overrun:                    # discard the rest of the over-long line
+            cut = min((i for i in (data.find(t) for t in emu.request_terminators) if i >= 0),
+                      default=-1)
+            if cut < 0:
+                return
+            self._overrun = False
+            data = data[cut:]
+        self._feed(data)
+        if len(emu._inbuf) > self.max_line_bytes:
+            n = len(emu._inbuf)
+            with self.lock:
+                emu._inbuf.clear()
+                push = getattr(emu, "push_error", None)
+                if callable(push):
+                    push(-363, "Input buffer overrun")
+            self._overrun = True
+            log.warning("%s %s: %d bytes without a line terminator (max_line_bytes = %d): "
+                        "discarded up to the next terminator", emu.model, self.port, n,
+                        self.max_line_bytes)
+        if len(self._out) > self.max_reply_bytes:
+            log.warning("%s %s: %d reply bytes unread (max_reply_bytes = %d): discarded",
+                        emu.model, self.port, len(self._out), self.max_reply_bytes)
+            self._out.clear()
 
     def _write_out(self) -> None:
         try:
@@ -477,7 +530,8 @@ class ServeGroup(Mapping[str, str]):
 
 def serve_all(emulators: dict[str, tuple[Emulator, str]], lock: Any = None, *,
               host: str = "127.0.0.1", poll_interval_s: float = 0.01, max_clients: int = 8,
-              max_line_bytes: int = MAX_LINE_BYTES) -> ServeGroup:
+              max_line_bytes: int = MAX_LINE_BYTES,
+              max_reply_bytes: int = MAX_REPLY_BYTES) -> ServeGroup:
     """Serve several emulators sharing one world: ``{name: (emulator, "tcp" | "pty")}``.
 
     All servers hold the same ``lock`` (a new ``threading.RLock`` when ``None``) around every
@@ -492,9 +546,12 @@ def serve_all(emulators: dict[str, tuple[Emulator, str]], lock: Any = None, *,
                 servers[name] = TcpServer(emulator, host, lock=lock,
                                           poll_interval_s=poll_interval_s,
                                           max_clients=max_clients,
-                                          max_line_bytes=max_line_bytes)
+                                          max_line_bytes=max_line_bytes,
+                                          max_reply_bytes=max_reply_bytes)
             elif kind == "pty":
-                servers[name] = PtyServer(emulator, lock=lock, poll_interval_s=poll_interval_s)
+                servers[name] = PtyServer(emulator, lock=lock, poll_interval_s=poll_interval_s,
+                                          max_line_bytes=max_line_bytes,
+                                          max_reply_bytes=max_reply_bytes)
             else:
                 raise ValueError(f"emulators[{name!r}] kind = {kind!r} is not one of "
                                  f"['tcp', 'pty']")

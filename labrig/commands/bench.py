@@ -136,8 +136,14 @@ def serve_command(args: argparse.Namespace) -> int:
     served[HANDS] = (HandsEmulator(world), "tcp")  # the preload screw and the load weights
     group = serve_all(served, host=args.host, max_clients=args.max_clients)
     stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        received.append(signum)
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     try:
         for name in served:
             print(f"{name} {group[name]}")
@@ -150,4 +156,7 @@ def serve_command(args: argparse.Namespace) -> int:
     finally:
         group.stop()
     print("stopped", file=sys.stderr)
-    return 0
+    from labrig.errors import EXIT_SIGINT, EXIT_SIGTERM
+
+    # stopped by a signal, as every labrig command: 130 (Ctrl-C), 143 (SIGTERM)
+    return EXIT_SIGTERM if received and received[0] == signal.SIGTERM else EXIT_SIGINT
