@@ -81,7 +81,7 @@ class QSBEmulator(Emulator):
 
     def _raw4(self) -> int:
         pos = float(self.world.mover_position_m()) if self.world is not None else 0.0
-        if self.noise_m:
+        if self.noise_m and self.rng is not None:
             pos += float(self.rng.normal(0.0, self.noise_m))
         return math.floor(pos / self.resolution_m_per_count + 0.5)
 
