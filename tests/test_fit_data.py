@@ -65,7 +65,7 @@ def test_columns_groups_and_errors(tmp_path):
     cell = math.sqrt(0.2 ** 2 / 12 + 0.04 ** 2)        # from the bench text
     assert v["sigma_preload_n"].tolist() == pytest.approx([cell] * 7)
     assert v["sigma_load_n"].tolist() == pytest.approx(
-        [0.0] * 4 + [0.01] * 3)  # the protocol's own standard error of its mean
+        [0.0] * 4 + [math.hypot(0.01, 0.2 / math.sqrt(12))] * 3)
     assert d.load_cell == LoadCellSpec(0.2, 0.04)
     assert d.steps_per_cycle == 500
     # the motor from the bench text's [bench] motor

@@ -90,20 +90,3 @@ def test_force_error_of_a_noiseless_display_is_its_rounding():
     assert force_sigma_n(readings) == pytest.approx(readings.std(ddof=1) / 20, rel=1e-3)
     assert math.isnan(force_sigma_n(np.array([4.0])))
 
-
-def test_the_fit_takes_the_stated_force_error_of_a_simulated_run(tmp_path):
-    from labrig import store
-    from labrig.fit.data import load_fit_data
-    from labrig.run.engine import RunEngine
-
-    with connect(sim=True, seed=12) as b, store.open(tmp_path / "a.h5", "a") as archive:
-        RunEngine(b, archive, progress=False).run(get("preload").from_values(
-            {"preload_start_n": 3.0, "preload_stop_n": 5.0, "preload_step_n": 2.0,
-             "window_s": 0.02}))
-    with store.open(tmp_path / "a.h5") as archive:
-        stated = archive.runs[0].points["preload_sigma_n"].to_numpy()
-        used = load_fit_data(archive).velocity["sigma_preload_n"].to_numpy()
-    # the mean of 40 readings (noise 0.05 N on a 0.1 N display): about 0.05/sqrt(40) N,
-    # not the display's 0.1/sqrt(12) = 0.029 N, which the noise averages away
-    np.testing.assert_allclose(used, stated)
-    assert np.all(stated < 0.015)

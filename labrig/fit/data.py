@@ -53,8 +53,8 @@ class LoadCellSpec:
 
     A reading's standard error is ``sqrt(resolution^2 / 12 + noise^2)`` (rounding to the display
     step is a uniform error of width ``resolution``). Where a protocol wrote its own standard
-    error (``preload_sigma_n``, ``load_sigma_n``: of a mean of readings, the rounding included
-    as far as the noise does not average it away) the fit uses the column."""
+    error (``preload_sigma_n``, ``load_sigma_n``: of a mean of readings) the fit uses
+    ``sqrt(column^2 + resolution^2 / 12)`` instead (averaging does not remove the rounding)."""
 
     resolution_n: float = field(default_factory=lambda: section_defaults("load_cell")["resolution_n"])
     noise_n: float = field(default_factory=lambda: section_defaults("load_cell")["noise_n"])
@@ -247,6 +247,7 @@ def _velocity_rows(run, load_cell: LoadCellSpec, dropped: list) -> list[dict]:
     sig_p = (df["preload_sigma_n"].to_numpy(float) if "preload_sigma_n" in df.columns
              else np.full(len(df), math.nan))
     cell = load_cell.reading_sigma_n
+    rounding = load_cell.resolution_n / math.sqrt(12.0)
     # one preload reading shared by the whole run (mechanical runs set the preload once)
     shared = mech and np.unique(pre[np.isfinite(pre)]).size == 1
     rows = []
@@ -265,9 +266,10 @@ def _velocity_rows(run, load_cell: LoadCellSpec, dropped: list) -> list[dict]:
         if not np.isfinite(s):
             raise ValueError(f"run {run.name} point {i}: velocity_sigma_m_s must be a positive "
                              f"number (the velocity's standard error)")
-        # a protocol's own standard error (of a mean of readings); else one reading's error
-        sl = sig_l[i] if np.isfinite(sig_l[i]) and sig_l[i] > 0 else cell
-        sp = sig_p[i] if np.isfinite(sig_p[i]) and sig_p[i] > 0 else cell
+        # a protocol's own standard error (of a mean of readings) plus the display rounding,
+        # which averaging does not remove; else one reading's error
+        sl = math.hypot(sig_l[i], rounding) if np.isfinite(sig_l[i]) and sig_l[i] > 0 else cell
+        sp = math.hypot(sig_p[i], rounding) if np.isfinite(sig_p[i]) and sig_p[i] > 0 else cell
         rows.append({"run": run.name, "point": i, "protocol": run.protocol,
                      "frequency_hz": f[i], "vpp_v": vpp[i], "offset_v": off[i],
                      "direction": int(direction[i]), "preload_n": pre[i], "load_n": load[i],

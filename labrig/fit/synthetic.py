@@ -83,11 +83,6 @@ class SyntheticCampaign:
             raise ValueError(f"SyntheticCampaign.path = {self.path!r} is not one of "
                              "'model', 'reference'")
 
-    @property
-    def reading_sigma_n(self) -> float:
-        """Standard error of one load-cell reading (N): the noise and the display's rounding."""
-        return math.hypot(self.noise_n, self.resolution_n / math.sqrt(12.0))
-
     def bench_text(self) -> str:
         return (f'[bench]\nname = "synthetic"\nmotor = "{self.bench_motor}"\n'
                 f"steps_per_cycle = {self.steps_per_cycle}\n\n[load_cell]\n"
@@ -245,7 +240,7 @@ def write_synthetic_campaign(path, truth: MotorParams, spec: SyntheticCampaign |
                             columns=MECHANICAL_COLUMNS)
         for i in range(loads.size):
             w.add_point({"load_target_n": loads[i], "load_n": read[i],
-                         "load_sigma_n": spec.reading_sigma_n, "velocity_m_s": vm[i],
+                         "load_sigma_n": spec.noise_n, "velocity_m_s": vm[i],
                          "spread_m_s": spread[i], "velocity_sigma_m_s": spec.velocity_noise_m_s,
                          "preload_n": pre_read, "frequency_hz": spec.frequency_hz,
                          "vpp_v": spec.vpp_v, "offset_v": spec.offset_v})
