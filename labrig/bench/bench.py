@@ -5,7 +5,9 @@ bench file, its model's driver factory builds the part (a driver, or a composite
 vibrometer or the drive chain) on transports opened from the section's resource keys. In
 simulated mode each transport is an in-process loopback carrying the same bytes to the model's
 emulator on one shared :class:`~labrig.sim.world.SimWorld`; on the bench, pyvisa (SCPI
-instruments) and pyserial (serial instruments), with a real clock and a person as operator.
+instruments) and pyserial (serial instruments), with a real clock. The operator is the one
+``[operator] kind`` names (:func:`make_operator`): a person at the terminal, or a simulated one
+on the simulated world or on a served bench's control port.
 
 Protocols get :meth:`Bench.for_protocols`: the six roles of :class:`labrig.roles.ProtocolBench`
 and nothing else, so they cannot tell hardware from simulation. The full :class:`Bench` (world,
@@ -22,9 +24,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
+import numpy as np
+
 from labrig.bench import registry
 from labrig.bench.file import BenchConfig, load_bench
-from labrig.bench.operator import Operator, SimulatedOperator, TerminalOperator
+from labrig.bench.operator import Operator, ServedHands, SimulatedOperator, TerminalOperator
 from labrig.bench.registry import DriverContext, EmulatorContext, InstrumentSpec
 from labrig.instrument import Instrument, connect_instruments
 from labrig.roles import ROLE_INTERFACES, BenchView
@@ -168,6 +172,7 @@ class Bench:
                 inst.close()
             except Exception:  # noqa: BLE001
                 pass
+        close_hands(self.operator)
 
     def __enter__(self) -> Bench:
         return self
@@ -215,6 +220,85 @@ def build_emulators(config: BenchConfig, world: SimWorld) -> Emulators:
     return out
 
 
+#: bench time a simulated person takes per adjustment (s): virtual time in-process, wall time on a
+#: served bench (where it only lets the served world's clock move on)
+SECONDS_PER_TRY = {"sim": 2.0, "served": 0.02}
+
+
+def operator_kind(config: BenchConfig, simulated: bool) -> str:
+    """The operator ``[operator] kind`` asks for on this bench (``auto`` resolved), checked
+    before anything is connected: ``ValueError`` naming the key and the kinds when the bench
+    cannot give it (a simulated person needs a simulated bench or a served one's control port)."""
+    from labrig.bench.file import OPERATOR_KINDS
+
+    op = config["operator"]
+    kind, control = op["kind"], op["control"]
+    where = f"bench file {config.source}: [operator]"
+    hands = simulated or bool(control)
+    if kind == "auto":
+        return "terminal" if not hands else ("simulated" if simulated else "served")
+    if kind == "served" and not simulated and not control:
+        raise ValueError(f"{where} kind = 'served' needs [operator] control, the control port "
+                         f"of a bench served by `labrig sim serve --write-bench` (kinds: "
+                         f"{list(OPERATOR_KINDS)})")
+    if kind != "terminal" and not hands:
+        raise ValueError(f"{where} kind = {kind!r} needs a simulated bench to act on: run with "
+                         f"--sim, or give [operator] control (a served bench's control port); "
+                         f"on a real bench use kind = 'terminal' (kinds: {list(OPERATOR_KINDS)})")
+    return kind
+
+
+def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
+                  world: SimWorld | None) -> Operator:
+    """The operator of :func:`operator_kind`, acting on the bench's hands: the simulated world
+    in-process, or the control port of a served bench (``[operator] control``; with ``--sim``
+    the in-process world replaces it, as it replaces every served instrument)."""
+    op = config["operator"]
+    kind = operator_kind(config, simulated)
+    hands: Any = world
+    if not simulated and op["control"]:
+        hands = served_hands(op["control"], op["control_timeout_s"],
+                             f"bench file {config.source}: [operator]")
+    if kind == "terminal":
+        return TerminalOperator(hands=hands)
+    rng = world.rng if world is not None else np.random.default_rng(config["bench"]["seed"])
+    return SimulatedOperator(hands, clock, rng, setting_error_n=op["setting_error_n"],
+                             seconds_per_try=SECONDS_PER_TRY["sim" if simulated else "served"])
+
+
+def close_hands(operator: Operator) -> None:
+    """Close the served control port an operator holds (if any)."""
+    hands = getattr(operator, "hands", None)
+    if isinstance(hands, ServedHands):
+        try:
+            hands.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def served_hands(resource: str, timeout_s: float, where: str) -> ServedHands:
+    """The served bench's mechanics at ``resource`` (its control port), identified once."""
+    from labrig.sim.hands import IDENTITY
+    from labrig.transport.visa import VisaTransport
+
+    try:
+        transport = VisaTransport(resource, timeout_s=timeout_s, name=default_name("operator"))
+    except Exception as exc:  # noqa: BLE001 - name the key
+        raise ConnectionError(f"{where} control = {resource!r}: cannot reach the served "
+                              f"bench's control port: {exc}") from exc
+    hands = ServedHands(transport, "[operator] control")
+    try:
+        ident = hands.identify()
+    except BaseException:
+        transport.close()
+        raise
+    if ident != IDENTITY:
+        transport.close()
+        raise ConnectionError(f"{where} control = {resource!r} answers *IDN? with {ident!r}, "
+                              f"not a served bench's control port ({IDENTITY!r})")
+    return hands
+
+
 def _open(section: str, key: str, make: Callable[[], Transport]) -> Transport:
     try:
         t = make()
@@ -248,6 +332,7 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
         if mixed:
             raise ValueError(f"bench file {config.source}: {mixed} say 'sim' on a real bench; "
                              "give every instrument's resource, or run with --sim")
+    operator_kind(config, simulated)  # a bench that cannot give this operator: refused first
     chosen = {s: config.spec(s) for s in config.models}
     order = registry.build_order(chosen)
     world = emulators = None
@@ -257,8 +342,6 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
         world = build_world(config, clock)
         emulators = build_emulators(config, world)
         transports = {n: LoopbackTransport(e, name=default_name(n)) for n, e in emulators.items()}
-        operator: Operator = SimulatedOperator(world, clock, world.rng,
-                                               setting_error_n=config["operator"]["setting_error_n"])
     else:
         clock = RealClock()
         try:
@@ -270,7 +353,12 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
             for t in transports.values():
                 t.close()
             raise
-        operator = TerminalOperator()
+    try:
+        operator = make_operator(config, simulated, clock, world)
+    except BaseException:
+        for t in transports.values():
+            t.close()
+        raise
     parts: dict[str, Any] = {}
     try:
         for s in order:
@@ -287,11 +375,17 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
     except BaseException:
         for t in transports.values():
             t.close()
+        close_hands(operator)
         raise
     bench = Bench(config, "sim" if simulated else "bench", clock, operator,
                   {s: parts[s] for s in chosen}, world, emulators)
     log.info("connect hygiene: %s", ", ".join(bench.instruments()))
-    problems = connect_instruments(bench.instruments()) or bench.safe_state()  # clean, safe
+    where = {ep.name: f"[{s}] {ep.resource_key} = {config[s][ep.resource_key]!r}"
+             for s in chosen for ep in chosen[s].endpoints}
+    problems = [f"{where.get(name, name)}: {problem.partition(': ')[2]}"
+                for name, inst in bench.instruments().items()
+                for problem in connect_instruments({name: inst})]
+    problems = problems or bench.safe_state()  # clean, then safe
     if problems:
         bench.close()
         raise ConnectionError("bench: instruments not answering: " + "; ".join(problems))

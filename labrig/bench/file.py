@@ -30,6 +30,8 @@ NUMBER = (int, float)
 MAX_SEED = 2**32 - 1
 #: largest ``[bench] steps_per_cycle`` (also the sweep spec's limit)
 MAX_STEPS_PER_CYCLE = 100_000
+#: the values of ``[operator] kind``
+OPERATOR_KINDS = ("auto", "terminal", "simulated", "served")
 
 #: the sections that are not instruments: section -> key -> Key
 CORE_SCHEMA: dict[str, dict[str, Key]] = {
@@ -45,8 +47,15 @@ CORE_SCHEMA: dict[str, dict[str, Key]] = {
                                hi=MAX_STEPS_PER_CYCLE),
     },
     "operator": {
-        "kind": Key(str, "terminal", "'terminal' (a person) or 'simulated'",
-                    choices=("terminal", "simulated")),
+        "kind": Key(str, "auto", "who does the manual steps: 'terminal' (a person prompted at "
+                    "the terminal), 'simulated' (a simulated person on a simulated bench), "
+                    "'served' (a simulated person on the served bench of [operator] control), "
+                    "'auto' (simulated on a simulated bench, served with [operator] control, "
+                    "terminal otherwise)", choices=OPERATOR_KINDS),
+        "control": Key(str, "", "the control port of a bench served by `labrig sim serve` "
+                       "(preload screw, load weights; a VISA TCPIP SOCKET resource); '' for none"),
+        "control_timeout_s": Key(NUMBER, 2.0, "I/O timeout of the control port", "s", lo=0.01,
+                                 hi=600.0),
         # a hand adjustment off by more than 10 N misses every preload a protocol allows
         # (at most 20 N) by more than half
         "setting_error_n": Key(NUMBER, 0.05, "simulation: 1-sigma error of one adjustment",
