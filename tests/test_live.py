@@ -99,3 +99,43 @@ def test_cli_live_flag_serves_then_stops(tmp_path):
         urllib.request.urlopen(url, timeout=2)
     with labrig.open_archive(tmp_path / "c.h5") as a:
         assert a.runs[0].status == "complete" and a.runs[0].n_points == 2
+
+
+def test_last_event_id_is_validated_and_the_replay_bounded(monkeypatch):
+    """A reconnecting client's Last-Event-ID must name a message the view has; anything else
+    is refused with 400 (not replayed from a negative position), and a replay from far behind
+    is bounded to the last MAX_REPLAY messages."""
+    import http.client
+
+    from labrig.live import view as view_module
+
+    def first_event(port: int, last_id: str | None) -> tuple[int, str]:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        conn.request("GET", "/events", headers={} if last_id is None else
+                     {"Last-Event-ID": last_id})
+        resp = conn.getresponse()
+        if resp.status != 200:
+            body = resp.read().decode()
+            conn.close()
+            return resp.status, body
+        text = b""
+        while b"\n\n" not in text:
+            text += resp.fp.read1(4096)
+        conn.close()
+        return resp.status, text.decode().split("\n\n")[0]
+
+    with LiveView(port=0) as view:
+        for k in range(5):
+            view.stage(f"step {k}")
+        n = view._count()
+        port = int(view.url.rsplit(":", 1)[1].strip("/"))
+        for bad in ("-100000000", "abc", str(n), "-2"):
+            status, body = first_event(port, bad)
+            assert status == 400 and "Last-Event-ID" in body, (bad, status)
+        status, event = first_event(port, "1")
+        assert status == 200 and event.startswith("id: 2\n")
+        status, event = first_event(port, None)
+        assert status == 200 and event.startswith("id: 0\n")
+        monkeypatch.setattr(view_module, "MAX_REPLAY", 2)
+        status, event = first_event(port, None)   # from the start, but bounded
+        assert status == 200 and event.startswith(f"id: {n - 2}\n")

@@ -41,6 +41,10 @@ _STATIC = {"/": ("index.html", "text/html; charset=utf-8"),
            "/live.js": ("live.js", "text/javascript; charset=utf-8")}
 
 
+#: most messages one /events request replays to a client that reconnects far behind
+MAX_REPLAY = 10_000
+
+
 class _Handler(BaseHTTPRequestHandler):
     server: _Server
 
@@ -70,10 +74,21 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _events(self) -> None:
         view = self.server.view
-        try:
-            start = int(self.headers.get("Last-Event-ID", "-1")) + 1
-        except ValueError:
-            start = 0
+        raw = self.headers.get("Last-Event-ID")
+        start = 0
+        if raw is not None:  # the id of the last message a reconnecting client saw
+            try:
+                last = int(raw.strip())
+            except ValueError:
+                last = -2
+            if not -1 <= last < view._count():
+                self._send(400, "text/plain", f"Last-Event-ID {raw[:40]!r} is not the id of "
+                           f"a message (0..{view._count() - 1})\n".encode())
+                return
+            start = last + 1
+        # a replay is bounded: a client further behind gets the last MAX_REPLAY messages
+        # (the page's /state has the whole view)
+        start = max(start, view._count() - MAX_REPLAY)
         self.send_response(200)
         self.send_header("Content-Type", "text/event-stream")
         self.send_header("Cache-Control", "no-store")
