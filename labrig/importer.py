@@ -33,6 +33,7 @@ import pandas as pd
 
 from labrig.labtable import (LabTable, TableOptions, parse_decimal, parse_delimiter,
                              read_table)
+from labrig.run.manual import OPERATOR_COLUMNS
 from labrig.run.protocol import ImportSpec, Protocol, import_protocols
 
 __all__ = ["kinds", "UNITS", "BENCH_SETTINGS", "REPLICATES", "ImportRequest", "ImportedRun",
@@ -218,7 +219,9 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
     proto = known[req.kind]
     kind: ImportSpec | None = proto.imports
     assert kind is not None  # kinds() holds only protocols that declare imports
-    fields = dict(proto.columns)
+    # the protocol's columns and the engine's record of the manual steps (a measured run's, so
+    # that what `labrig export --csv` writes imports back to the same columns)
+    fields = {**proto.columns, **OPERATOR_COLUMNS}
     opts = req.table if req.sheet is None else replace(req.table, sheet=str(req.sheet))
     opts.check(f"{path}: {req.origin}")
     table = read_table(path, opts)
@@ -357,6 +360,9 @@ def read_lab_file(req: ImportRequest) -> ImportedRun:
         row: dict[str, float] = {}
         for pos, fld in field_of.items():
             x, problem = table.number(cells[pos])
+            if x is None and fld in OPERATOR_COLUMNS and problem == "an empty cell":
+                row[fld] = math.nan  # no manual step had been made yet (labrig export writes '')
+                continue
             if x is None:
                 raise ValueError(f"{where}, {colname(pos)} (field {fld}): {problem}")
             x *= factors[pos][0]

@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 
 from labrig.physics.params import load_motor
-from labrig.sweep.spec import DRIVE_INPUTS, OUTPUTS
+from labrig.sweep.spec import DRIVE_INPUTS, ERROR_OUTPUTS, OUTPUTS
 from labrig.sweep.task import evaluate_variant, variant_setup
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -48,14 +48,21 @@ def test_the_places_it_names_exist():
 
 def test_every_output_is_computed_and_defined_with_its_unit():
     table = (DOCS / "sweeps.md").read_text(encoding="utf-8").split("## Outputs (SI)", 1)[1]
-    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+?) \|", table, flags=re.M))
+    rows: dict[str, str] = {}
+    for names, unit in re.findall(r"^\| (`[^|]+`) \| ([^|]+?) \|", table, flags=re.M):
+        for name in re.findall(r"`([^`]+)`", names):
+            if name == "<output>_error":  # one row for every error dataset, in its unit
+                rows.update({f"{o}_error": OUTPUTS[o][0] for o in ERROR_OUTPUTS})
+            else:
+                rows[name] = unit
     assert {name: unit for name, (unit, _) in OUTPUTS.items()} == rows
     values = {name: spec[4] for name, spec in DRIVE_INPUTS.items()}
     motor, drive, preload_n, cap = variant_setup(load_motor("paper").to_dict(), values)
     sim = {"steps_per_cycle": 200, "settle_cycles": 40, "measure_cycles": 40, "loads": 3,
            "refine_loads": 0}
-    out, simulated_s = evaluate_variant(motor, drive, preload_n, cap, list(OUTPUTS), sim)
-    assert list(out) == list(OUTPUTS)
+    plain = [o for o in OUTPUTS if not o.endswith("_error")]  # errors need error_tolerance
+    out, simulated_s = evaluate_variant(motor, drive, preload_n, cap, plain, sim)
+    assert list(out) == plain
     assert all(isinstance(v, float) for v in out.values())
     assert simulated_s > 0
     # step per cycle is the no-load speed over the drive frequency (docs/sweeps.md)

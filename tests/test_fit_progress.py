@@ -108,7 +108,7 @@ def test_bar_is_silent_when_not_a_terminal(small):
 
 def test_bar_total_drops_planned_stages_that_never_came_and_adds_unplanned_ones():
     """Weights by hand: scan 5, starts 12, three passes of 5 planned (32); two
-    passes come, then an unplanned ladder step of weight 1 (the third pass stays planned
+    passes come, then an unplanned ladder step of its own weight (the third pass stays planned
     until the fit ends)."""
     w = fit_progress.STAGE_WEIGHTS
     out = Tty()
@@ -120,11 +120,11 @@ def test_bar_total_drops_planned_stages_that_never_came_and_adds_unplanned_ones(
             fit_progress.stage(name)
         assert shown.done == pytest.approx(w["scan"] + w["starts"]
                                            + w["local pass"])
-        fit_progress.stage("ladder", "+ rail friction")    # a new stage: one call, weight 1
+        fit_progress.stage("ladder", "+ rail friction")    # unplanned: one call adds it
         assert shown.total == pytest.approx(w["scan"] + w["starts"]
-                                            + 3 * w["local pass"] + 1.0)
+                                            + 3 * w["local pass"] + w["ladder"])
     assert shown.done == shown.total == pytest.approx(w["scan"] + w["starts"]
-                                                      + 2 * w["local pass"] + 1.0)
+                                                      + 2 * w["local pass"] + w["ladder"])
     assert [s[0] for s in shown.stages][-1] == "ladder"
     assert "fit: ladder: + rail friction" in out.getvalue()
 

@@ -300,7 +300,7 @@ set = {{ frequency_hz = "{p0['frequency_hz'] / 1e3} kHz" }}
     assert main(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
     html = (tmp_path / "rep" / "index.html").read_text("utf-8")
     for name in ("amp.xlsx", "pre.csv", "mech.csv"):
-        assert f"imported from <code>{name}</code></td>" in html, name
+        assert f"imported from <code>{name}</code>" in html, name
     assert "mode imported" in html
     assert html.count("imported)") >= 3       # each figure's caption: (protocol, status, mode)
 

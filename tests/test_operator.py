@@ -237,8 +237,8 @@ def test_a_step_out_of_tolerance_without_override_stops_the_run(tmp_path):
     assert outputs == [False, False]
 
 
-@pytest.mark.parametrize("key, value, reads", [("setting_error_n", 100.0, None),
-                                               ("noise_n", 1e6, None)])
+@pytest.mark.parametrize("key, value, reads", [("setting_error_n", 10.0, None),
+                                               ("noise_n", 10.0, None)])  # the ranges' tops
 def test_a_simulated_operator_that_cannot_reach_the_target_aborts(tmp_path, key, value, reads):
     from labrig.bench.file import default_bench_path
 
@@ -261,7 +261,7 @@ def test_the_cli_names_the_reason_of_an_aborted_manual_step(tmp_path, capsys):
 
     path = tmp_path / "bench.toml"
     path.write_text(default_bench_path().read_text().replace("setting_error_n = 0.05",
-                                                             "setting_error_n = 100", 1))
+                                                             "setting_error_n = 10", 1))
     code = main(["run", "preload", "--bench", str(path), "--out", str(tmp_path / "a.h5"),
                  "--quiet", "--set", "preload_stop_n=1"])
     err = capsys.readouterr().err

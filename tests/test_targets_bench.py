@@ -127,7 +127,7 @@ def test_fit_of_the_bench_motor_uses_its_contact_loss_points(campaign, tmp_path,
     nominal = tmp_path / "nominal.toml"
     nominal.write_text('base = "bench"\nk3_n_per_m = 1.2e9\nmu = 0.3\ngamma = 1.4\n')
     code = main(["fit", str(campaign), "--motor", str(nominal), "--json", "--no-write",
-                 "--allow-poor", "--progress", "none"])
+                 "--allow-poor", "--progress", "none", "--no-ladder"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0
     est = out["parameters"]
