@@ -102,7 +102,8 @@ def test_page_shows_runs_fit_values_and_truth(campaign):
     for name, p in res["parameters"].items():
         assert f"<code>{name}</code>" in html
         assert f'data-value="{p["value"]:.6g}"' in html, name
-        assert f'data-std-error="{p["std_error"]:.6g}"' in html, name
+        if p["std_error"] is not None:  # a term not in the model has no error
+            assert f'data-std-error="{p["std_error"]:.6g}"' in html, name
     # the simulated motor's true values beside the fitted ones
     for field in ("k3_n_per_m", "mu", "viscous_n_s_per_m", "gamma", "force_gain_n_per_v"):
         assert f'data-truth="{truth[field]:.6g}"' in html, field

@@ -51,7 +51,9 @@ def test_minus_90_degrees_reverses_and_outputs_off_stops(bench):
     bench.drive.off()
     assert not bench.emulators.generator.signal(1).on
     assert not bench.emulators.generator.signal(2).on
-    assert encoder_speed(bench) == pytest.approx(0.0, abs=1e-7)
+    # at rest; the encoder's reading jitter (0.3 counts of 50 nm) can round one reading a
+    # count off: 50 nm over the 0.2 s window is 2.5e-7 m/s
+    assert encoder_speed(bench) == pytest.approx(0.0, abs=3e-7)
 
 
 def test_vibrometer_amplitude_matches_the_longitudinal_model(bench):
