@@ -482,7 +482,9 @@ SLOW_SWEEP = """
 name = "slow"
 outputs = ["no_load_speed_m_s"]
 chunk = 1
-settle_cycles = 400
+# about a second of simulation per chunk on an idle machine, so that Ctrl-C after the first
+# chunk lands before the last (400 cycles let all 16 finish within the signal's delivery)
+settle_cycles = 40000
 measure_cycles = 30
 steps_per_cycle = 200
 
