@@ -73,9 +73,9 @@ class LadderStep:
         return asdict(self)
 
 
-def bic(chi2: float, n_data: int, n_free: int, scale: float = 1.0) -> float:
-    """``chi2 / scale + n_free ln n_data`` (module docstring, item 3)."""
-    return chi2 / scale + n_free * math.log(max(n_data, 1))
+def bic(chi2: float, n_data: int, n_free: int) -> float:
+    """``chi2 + n_free ln n_data`` (module docstring, item 3)."""
+    return chi2 + n_free * math.log(max(n_data, 1))
 
 
 def _chi2(problem: Problem, x: np.ndarray) -> float:
@@ -124,8 +124,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
     n = problem.n_amp + problem.n_vel
     k = int(free.sum())
     dof = n - k
-    scale = 1.0
-    current = bic(chi2, n, k, scale)
+    current = bic(chi2, n, k)
     steps = [LadderStep("base", chi2, n, k, current, 0.0, math.nan, True,
                         "" if dof > 0 else "no degrees of freedom")]
     names = par.names
@@ -140,7 +139,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
         predicted = _screen(par, problem, x, remaining)
         best = max(remaining, key=lambda j: predicted.get(j, 0.0))
         gain = predicted.get(best, 0.0)
-        threshold = scale * (math.log(max(n, 1)) + opts.ladder_min_delta_bic)
+        threshold = math.log(max(n, 1)) + opts.ladder_min_delta_bic
         if gain < threshold:
             for j in remaining:
                 steps.append(LadderStep(names[j], math.nan, n, k + 1, math.nan, math.nan,
@@ -157,7 +156,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
                                              passes, robust_first=False)
         chi2_2 = _chi2(prob2, x2)
         n2 = prob2.n_amp + prob2.n_vel
-        b2 = bic(chi2_2, n2, k + 1, scale)
+        b2 = bic(chi2_2, n2, k + 1)
         delta = b2 - current
         kept = delta <= -opts.ladder_min_delta_bic
         note = "" if n2 == n else f"{n2} points used (base step {n})"
