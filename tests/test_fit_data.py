@@ -156,7 +156,7 @@ def test_amplitude_model_and_parametrisation_against_physics():
 def test_parameter_table_drives_bounds_names_and_report_fields():
     """Each fit parameter is declared once: bounds, coordinates, report rows and the fields a
     report turns back into a motor all come from labrig.fit.parameters.PARAMETERS."""
-    from labrig.fit.engine import FitOptions
+    from labrig.fit.procedure import FitOptions
     from labrig.fit.parameters import PARAMETERS, FitParameter, motor_fields, reported_names
     from labrig.report.source import FITTED_FIELDS
 

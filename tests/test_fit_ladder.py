@@ -17,7 +17,7 @@ import pytest
 from labrig import store
 from labrig.fit import FitOptions, fit_archive
 from labrig.fit.data import load_fit_data
-from labrig.fit.engine import fit_data
+from labrig.fit.procedure import fit_data
 from labrig.fit.model import drive_for
 from labrig.fit.parameters import PARAMETERS, term_names
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign

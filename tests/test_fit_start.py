@@ -10,7 +10,7 @@ import pytest
 
 from labrig import store
 from labrig.fit import FitOptions, load_fit_data
-from labrig.fit.engine import _start
+from labrig.fit.procedure import _start
 from labrig.fit.model import Parametrisation
 from labrig.fit.problem import amplitude_selection
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign

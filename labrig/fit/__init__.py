@@ -7,7 +7,7 @@
 Identifies the contact stiffness ``k3``, the friction coefficient ``mu`` and the viscous
 coefficient ``eps_c`` with two nuisances, the force amplitude (through the foot amplitude gain)
 and the lateral flexure factor ``gamma``; every other motor parameter is known (a motor preset).
-See :mod:`labrig.fit.engine` for the procedure and :mod:`labrig.fit.model` for the models.
+See :mod:`labrig.fit.procedure` for the procedure and :mod:`labrig.fit.model` for the models.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 
 from labrig.fit import progress as fit_progress
 from labrig.fit.data import FitData, LoadCellSpec, load_fit_data
-from labrig.fit.engine import MODEL_VERSION, FitOptions, fit_data
+from labrig.fit.procedure import MODEL_VERSION, FitOptions, fit_data
 from labrig.fit.progress import FitProgress
 from labrig.fit.result import FitResult, ParameterEstimate
 

@@ -126,7 +126,7 @@ def held_term_covariances(par: Parametrisation, free: np.ndarray, terms: list[in
     and ``j``) had ``j`` been freed as well, from the Jacobians at the optimum (scaled by the
     reduced chi-squared when above 1). A term the data do not demand is not thereby known: a
     parameter whose error grows past its limit with such a term free cannot be told from it
-    (:func:`labrig.fit.engine.fit_data`'s verdicts)."""
+    (:func:`labrig.fit.procedure.fit_data`'s verdicts)."""
     idx = [int(i) for i in np.flatnonzero(free)]
     n, k = jac_free.shape[0], len(idx) + 1
     scale = max(1.0, chi2 / (n - k)) if n > k else 1.0
@@ -146,7 +146,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
                ) -> tuple[np.ndarray, np.ndarray, tuple, list[LadderStep], dict[int, np.ndarray]]:
     """Forward selection over the term rows (module docstring) from the base fit ``fitted``
     = (x, problem, amplitude reasons, velocity reasons) at ``u`` with ``free``. Returns (u,
-    free, fitted, steps) of the model kept. ``opts``: :class:`labrig.fit.engine.FitOptions`
+    free, fitted, steps) of the model kept. ``opts``: :class:`labrig.fit.procedure.FitOptions`
     (``terms``, ``ladder_min_delta_bic``); ``jac_free``: the base fit's Jacobian of the free
     coordinates at its optimum, if at hand (spares the first screen recomputing it). Also
     returns, per term left out, :func:`held_term_covariances` at the kept model's optimum (from

@@ -30,7 +30,7 @@ def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
                free: np.ndarray, opts: Any, spc: int, passes: list[dict],
                robust_first: bool) -> tuple[np.ndarray, np.ndarray, Problem, dict, dict]:
     """Passes over the ``free`` coordinates from ``u``; returns (u, x, problem, amplitude
-    reasons, velocity reasons). ``opts``: :class:`labrig.fit.engine.FitOptions`."""
+    reasons, velocity reasons). ``opts``: :class:`labrig.fit.procedure.FitOptions`."""
     idx = np.flatnonzero(free)
     seen: list[tuple] = []
     done: list[tuple] = []  # ((robust, chi2 per point), u, x, problem, reasons...)

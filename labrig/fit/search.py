@@ -326,7 +326,7 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
                   opts: Any, spc: int, passes: list[dict], client: Any = None) -> np.ndarray:
     """Best candidate of the scan and multi-start (module docstring), as coordinates ``u``
     (foot gain profiled); ``u0`` (the nominal motor) is always a candidate. ``opts``:
-    :class:`labrig.fit.engine.FitOptions` (``search_points``, ``search_starts``,
+    :class:`labrig.fit.procedure.FitOptions` (``search_points``, ``search_starts``,
     ``search_refine_nfev``, ``search_seed``, ...)."""
     dims = np.array([j for j in np.flatnonzero(free) if par.table[j].search], dtype=int)
     if dims.size == 0 or len(data.velocity) == 0:
