@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from labrig.bench.config import CORE_SCHEMA, default_bench_path, parse_bench
@@ -179,6 +179,8 @@ def test_sweep_setting_accepted_in_range_or_refused_naming_key(key, value):
 
 @SETTINGS
 @given(key=st.sampled_from(SWEEP_FIXED), value=VALUES)
+@example(key="supply_min_v", value=(150, "150"))  # equal to the default upper rail
+@example(key="supply_max_v", value=(-20.0, "-20.0"))
 def test_sweep_fixed_value_accepted_in_range_or_refused_naming_key(key, value):
     v, text = value
     if key in DRIVE_INPUTS:
@@ -189,6 +191,10 @@ def test_sweep_fixed_value_accepted_in_range_or_refused_naming_key(key, value):
         (lo, hi), lo_open, hi_open, inf_ok = meta["range"], meta["lo_open"], meta["hi_open"], \
             False  # a sweep's values are finite numbers
     expect = is_number(v) and abs(v) < 1e308 and in_range(float(v), lo, hi, lo_open, hi_open)
+    if expect and key in ("supply_min_v", "supply_max_v"):
+        # the amplifier's rails stay ordered against the other rail's default (V)
+        other_min, other_max = DRIVE_INPUTS["supply_min_v"][4], DRIVE_INPUTS["supply_max_v"][4]
+        expect = float(v) < other_max if key == "supply_min_v" else float(v) > other_min
     try:
         spec = parse_spec(f'[sweep]\nname = "p"\n[fixed]\n{key} = {text}\n', "p.toml")
     except ValueError as exc:
