@@ -2,11 +2,22 @@
 
 :class:`RealClock` is wall time (the bench). :class:`VirtualClock` is simulated time: waiting
 advances it instantly, so a simulated protocol runs as fast as the physics can be computed.
+:class:`ServedClock` is the virtual clock of a world served by ``labrig sim serve --clock
+served``, read and advanced over its control port (``[bench] clock = "served"``).
 """
 
 from __future__ import annotations
 
+import math
 import time
+from typing import Callable
+
+#: the kinds of ``[bench] clock``: the wall clock, or the served world's own clock
+CLOCK_KINDS = ("wall", "served")
+#: longest step (s) a served clock takes per request (``WAIT``, ``UNTIL``): a longer wait is
+#: several requests, so each reply (sent once the served world has integrated its step, ~10 ms
+#: with the drive on) comes within the control port's I/O timeout however long the wait
+SERVED_STEP_S = 0.1
 
 
 class Clock:
@@ -67,3 +78,33 @@ class VirtualClock(Clock):
     def advance_to(self, t_s: float) -> None:
         if t_s > self._t:
             self._t = float(t_s)
+
+
+class ServedClock(Clock):
+    """The clock of a served world (``labrig sim serve --clock served``): ``now_s`` is the
+    world's time (``TIME?``); ``wait(dt)`` and ``wait_until(t)`` let it advance at once, in
+    steps of at most :data:`SERVED_STEP_S` (``WAIT dt``, ``UNTIL t``), each answered with the
+    world's new time once its physics has caught up. ``ask(command) -> reply`` is one round
+    trip on the control port (:mod:`labrig.sim.hands`)."""
+
+    virtual = True
+
+    def __init__(self, ask: Callable[[str], str]) -> None:
+        self._ask = ask
+
+    def now_s(self) -> float:
+        return float(self._ask("TIME?"))
+
+    def wait(self, seconds: float) -> None:
+        seconds = self._check(seconds)
+        if seconds == 0:
+            return
+        n = math.ceil(seconds / SERVED_STEP_S)
+        for _ in range(n):
+            self._ask(f"WAIT {seconds / n:.17g}")
+
+    def wait_until(self, t_s: float) -> None:
+        if not math.isfinite(t_s):
+            raise ValueError(f"wait until t = {t_s!r} s: not a finite time")
+        while float(self._ask(f"UNTIL {t_s:.17g}")) < t_s:
+            pass

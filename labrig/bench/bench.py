@@ -5,7 +5,8 @@ bench file, its model's driver factory builds the part (a driver, or a composite
 vibrometer or the drive chain) on transports opened from the section's resource keys. In
 simulated mode each transport is an in-process loopback carrying the same bytes to the model's
 emulator on one shared :class:`~labrig.sim.world.SimWorld`; on the bench, pyvisa (SCPI
-instruments) and pyserial (serial instruments), with a real clock. The operator is the one
+instruments) and pyserial (serial instruments), with a real clock, or the served world's own clock when
+``[bench] clock = "served"`` (:func:`bench_clock`). The operator is the one
 ``[operator] kind`` names (:func:`make_operator`): a person at the terminal, or a simulated one
 on the simulated world or on a served bench's control port.
 
@@ -33,7 +34,7 @@ from labrig.bench.operator import (Hands, Operator, ServedHands, SimulatedOperat
 from labrig.bench.registry import DriverContext, EmulatorContext, InstrumentSpec
 from labrig.instrument import Instrument, connect_instruments
 from labrig.roles import ROLE_INTERFACES, BenchView, Drive, Encoder, ForceSensor, Vibrometer
-from labrig.clock import Clock, RealClock, VirtualClock
+from labrig.clock import Clock, RealClock, ServedClock, VirtualClock
 from labrig.transport import LoopbackTransport, Transport, default_name
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -251,22 +252,63 @@ def operator_kind(config: BenchConfig, simulated: bool) -> str:
 
 
 def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
-                  world: SimWorld | None) -> Operator:
+                  world: SimWorld | None, served: ServedHands | None = None) -> Operator:
     """The operator of :func:`operator_kind`, acting on the bench's hands: the simulated world
-    in-process, or the control port of a served bench (``[operator] control``; with ``--sim``
-    the in-process world replaces it, as it replaces every served instrument)."""
+    in-process, or the control port of a served bench (``[operator] control``, reached through
+    ``served`` when given, else opened here; with ``--sim`` the in-process world replaces it, as
+    it replaces every served instrument)."""
     op = config["operator"]
     kind = operator_kind(config, simulated)
     hands: Hands | None = world
     if not simulated and op["control"]:
-        hands = served_hands(op["control"], op["control_timeout_s"],
-                             f"bench file {config.source}: [operator]")
+        hands = served if served is not None else served_hands(
+            op["control"], op["control_timeout_s"], f"bench file {config.source}: [operator]")
     if kind == "terminal":
         return TerminalOperator(hands=hands)
     rng = world.rng if world is not None else np.random.default_rng(config["bench"]["seed"])
     assert hands is not None   # operator_kind: a simulated person has the world or a control port
     return SimulatedOperator(hands, clock, rng, setting_error_n=op["setting_error_n"],
-                             seconds_per_try=SECONDS_PER_TRY["sim" if simulated else "served"])
+                             seconds_per_try=SECONDS_PER_TRY["sim" if clock.virtual else "served"])
+
+
+def clock_kind(config: BenchConfig, simulated: bool) -> str:
+    """What the protocols wait on: ``"virtual"`` (in-process simulation), ``"wall"`` or
+    ``"served"`` (``[bench] clock``), checked before anything is connected: ``ValueError``
+    naming the key when a served clock has no control port to be reached on."""
+    from labrig.clock import CLOCK_KINDS
+
+    if simulated:
+        return "virtual"
+    kind = config["bench"]["clock"]
+    if kind == "served" and not config["operator"]["control"]:
+        raise ValueError(f"bench file {config.source}: [bench] clock = 'served' needs "
+                         f"[operator] control, the control port of a world served by `labrig "
+                         f"sim serve --clock served`; a real bench runs on clock = 'wall' "
+                         f"(kinds: {list(CLOCK_KINDS)})")
+    return kind
+
+
+def bench_clock(config: BenchConfig, hands: ServedHands | None) -> Clock:
+    """The clock of a (real or served) bench: the wall clock, or with ``[bench] clock =
+    "served"`` the served world's over ``hands`` (its control port). On a served bench the
+    file's clock must be the one the world keeps (``CLOCK?``): ``ConnectionError`` naming
+    ``[bench] clock`` otherwise (a wall-clock campaign on a world that waits for ``WAIT``
+    would see a frozen motor; a served clock cannot move a world on the wall clock)."""
+    kind = config["bench"]["clock"]
+    if hands is not None:
+        try:
+            served = hands.clock_kind()
+        except ValueError:   # a control port without a clock: a world on the wall clock
+            served = "wall"
+        if served != kind:
+            raise ConnectionError(
+                f"bench file {config.source}: [bench] clock = {kind!r}, but the world served at "
+                f"[operator] control = {hands.transport.resource!r} runs on the "
+                f"{'wall clock' if served == 'wall' else 'served clock'}: set [bench] clock = "
+                f"{served!r} (or serve it with `labrig sim serve --clock {kind}`)")
+        if kind == "served":
+            return ServedClock(hands.ask)
+    return RealClock()
 
 
 def close_hands(operator: Operator) -> None:
@@ -336,6 +378,7 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
             raise ValueError(f"bench file {config.source}: {mixed} say 'sim' on a real bench; "
                              "give every instrument's resource, or run with --sim")
     operator_kind(config, simulated)  # a bench that cannot give this operator: refused first
+    clock_kind(config, simulated)     # nor a served clock without its control port
     chosen = {s: config.spec(s) for s in config.models}
     order = registry.build_order(chosen)
     world = emulators = None
@@ -346,7 +389,7 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
         emulators = build_emulators(config, world)
         transports = {n: LoopbackTransport(e, name=default_name(n)) for n, e in emulators.items()}
     else:
-        clock = RealClock()
+        clock = RealClock()   # replaced by bench_clock below, once the control port answers
         try:
             for s in order:
                 for ep in chosen[s].endpoints:
@@ -356,11 +399,20 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
             for t in transports.values():
                 t.close()
             raise
+    served: ServedHands | None = None
     try:
-        operator = make_operator(config, simulated, clock, world)
+        op = config["operator"]
+        if not simulated and op["control"]:
+            served = served_hands(op["control"], op["control_timeout_s"],
+                                  f"bench file {config.source}: [operator]")
+        if not simulated:
+            clock = bench_clock(config, served)
+        operator = make_operator(config, simulated, clock, world, served)
     except BaseException:
         for t in transports.values():
             t.close()
+        if served is not None:
+            served.close()
         raise
     parts: dict[str, object] = {}
     try:

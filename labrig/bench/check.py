@@ -62,7 +62,8 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
     """Try every instrument of ``config`` (a bench file or its path; ``sim`` as in
     :func:`labrig.bench.connect`). Returns the config, the mode (``sim``/``bench``) and one
     :class:`CheckResult` per section (then one for ``[operator] control`` if set)."""
-    from labrig.bench.bench import build_emulators, build_world, operator_kind
+    from labrig.bench.bench import (build_emulators, build_world, clock_kind,
+                                    operator_kind)
     from labrig.clock import VirtualClock
 
     if not isinstance(config, BenchConfig):
@@ -138,6 +139,7 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
         control = config["operator"]["control"]
         try:
             operator_kind(config, simulated)
+            clock_kind(config, simulated)
         except ValueError as exc:
             out.append(CheckResult("operator", f"kind {config['operator']['kind']}",
                                    f"control={control or '-'}", False, error=fault_text(exc)))
@@ -159,7 +161,7 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
 
 
 def _check_control(config: BenchConfig, control: str) -> CheckResult:
-    from labrig.bench.bench import served_hands
+    from labrig.bench.bench import bench_clock, served_hands
 
     try:
         hands = served_hands(control, config["operator"]["control_timeout_s"], "[operator]")
@@ -172,6 +174,12 @@ def _check_control(config: BenchConfig, control: str) -> CheckResult:
     try:
         ident = hands.identify()
         reading = f"preload {hands.preload_n:.3f} N, load {hands.load_n:.3f} N"
+        try:   # the bench file's [bench] clock must be the one the served world keeps
+            bench_clock(config, hands)
+        except ConnectionError as exc:
+            return CheckResult("operator", "served bench mechanics", f"control={control}",
+                               False, error=fault_text(exc))
+        reading += f", clock {config['bench']['clock']}"
     finally:
         hands.close()
     return CheckResult("operator", "served bench mechanics", f"control={control}", True,

@@ -21,6 +21,7 @@ from typing import Any, Mapping
 
 from labrig.bench import registry
 from labrig.bench.registry import REQUIRED, Key
+from labrig.clock import CLOCK_KINDS
 
 __all__ = ["REQUIRED", "CORE_SCHEMA", "BenchConfig", "default_bench_path", "load_bench",
            "parse_bench", "schema", "section_defaults"]
@@ -45,6 +46,9 @@ CORE_SCHEMA: dict[str, dict[str, Key]] = {
         # still ~1 s of simulation per cycle: beyond it a run only hangs
         "steps_per_cycle": Key(int, 400, "simulation: time steps per drive cycle", lo=1,
                                hi=MAX_STEPS_PER_CYCLE),
+        "clock": Key(str, "wall", "what the protocols wait on: 'wall' (the wall clock), "
+                     "'served' (the own clock of a world served by `labrig sim serve --clock "
+                     "served`, over [operator] control)", choices=CLOCK_KINDS),
     },
     "operator": {
         "kind": Key(str, "auto", "who does the manual steps: 'terminal' (a person prompted at "

@@ -61,6 +61,14 @@ class ServedHands:
         self.transport = transport
         self.where = where
 
+    def ask(self, command: str) -> str:
+        """One command on the control port and its reply (``ERR ...`` raises ``ValueError``)."""
+        return self._ask(command)
+
+    def clock_kind(self) -> str:
+        """``"served"`` or ``"wall"``: the clock the served world keeps (``CLOCK?``)."""
+        return self._ask("CLOCK?")
+
     def _ask(self, command: str) -> str:
         try:
             reply = self.transport.query(command).strip()

@@ -643,16 +643,18 @@ class WorldTicker:
 
 def serve_bench(config: BenchConfig, clock: Clock | None = None, *, host: str = "127.0.0.1",
                 max_clients: int = 8) -> ServeGroup:
-    """Serve the simulated bench of ``config`` (one world on ``clock``, default a real clock):
-    every SCPI endpoint on a raw TCP socket, the :data:`HISLIP_ENDPOINTS` also over HiSLIP
-    (named ``<endpoint>.hislip``), every serial endpoint on a pseudo-terminal, and the bench's
-    mechanics on a control port (:data:`HANDS`); a :class:`WorldTicker` keeps the world's
-    physics near the clock. Returns the started :class:`ServeGroup`."""
+    """Serve the simulated bench of ``config`` (one world on ``clock``, default a real clock;
+    a virtual one is the served clock of ``sim serve --clock served``): every SCPI endpoint on a
+    raw TCP socket, the :data:`HISLIP_ENDPOINTS` also over HiSLIP (named ``<endpoint>.hislip``),
+    every serial endpoint on a pseudo-terminal, and the bench's mechanics and the world's clock
+    on a control port (:data:`HANDS`); a :class:`WorldTicker` keeps the world's physics near the
+    clock. Returns the started :class:`ServeGroup`."""
     from labrig.bench import build_emulators, build_world
     from labrig.clock import RealClock
     from labrig.sim.hands import HandsEmulator
 
-    world = build_world(config, clock if clock is not None else RealClock())
+    clock = clock if clock is not None else RealClock()
+    world = build_world(config, clock)
     emulators = build_emulators(config, world)
     served: dict[str, tuple[Emulator, str]] = {}
     for section, model in config.models.items():
@@ -660,22 +662,31 @@ def serve_bench(config: BenchConfig, clock: Clock | None = None, *, host: str = 
             served[ep.name] = (emulators[ep.name], ep.serve_kind)
             if (model, ep.name) in HISLIP_ENDPOINTS:
                 served[ep.name + HISLIP_SUFFIX] = (emulators[ep.name], "hislip")
-    served[HANDS] = (HandsEmulator(world), "tcp")  # the preload screw and the load weights
+    # the preload screw, the load weights and the world's clock
+    served[HANDS] = (HandsEmulator(world, clock), "tcp")
     group = serve_all(served, host=host, max_clients=max_clients)
     group.helpers = (WorldTicker(world, group.lock).start(),)
     return group
 
 
 def served_bench_text(config: BenchConfig, resources: Mapping[str, str],
-                      lan: str = "hislip") -> str:
+                      lan: str = "hislip", clock: str = "wall") -> str:
     """A bench file equal to ``config`` but with every resource pointing at the served emulators
     (``resources``: served name -> resource string; endpoints served both ways use their HiSLIP
-    port with ``lan = "hislip"``, their raw socket with ``"socket"``, the other one in a comment)
-    and, when ``resources`` has the control port (:data:`HANDS`), a served operator using it
+    port with ``lan = "hislip"``, their raw socket with ``"socket"``, the other one in a comment),
+    ``[bench] clock`` = ``clock`` (the served world's: ``"wall"`` or ``"served"``) and, when
+    ``resources`` has the control port (:data:`HANDS`), a served operator using it
     (``[operator] kind = "served"``)."""
+    from labrig.clock import CLOCK_KINDS
+
     if lan not in LAN_CHOICES:
         raise ValueError(f"lan = {lan!r} is not one of {list(LAN_CHOICES)}")
-    replace: dict[tuple[str, str], object] = {("operator", "kind"): "terminal"}
+    if clock not in CLOCK_KINDS:
+        raise ValueError(f"clock = {clock!r} is not one of {list(CLOCK_KINDS)}")
+    if clock == "served" and HANDS not in resources:
+        raise ValueError(f"clock = 'served' needs the control port ({HANDS!r}) in resources")
+    replace: dict[tuple[str, str], object] = {("operator", "kind"): "terminal",
+                                              ("bench", "clock"): clock}
     comments: dict[tuple[str, str], str] = {}
     if HANDS in resources:
         replace[("operator", "kind")] = "served"

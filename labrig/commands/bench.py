@@ -39,7 +39,7 @@ SIM_DESCRIPTION = (
 SERVE_DESCRIPTION = (
     "Serve every emulator of the bench file until stopped: the SCPI instruments on TCP sockets "
     "(127.0.0.1 unless --host), the generator and the scope also over HiSLIP (the bench file "
-    "uses HiSLIP unless --lan socket), the serial ones on pseudo-terminals, and the bench's mechanics "
+    "uses HiSLIP unless --lan socket), the serial ones on pseudo-terminals, and the bench's mechanics and clock "
     "(preload screw, load weights) on a control port; --write-bench writes a bench file whose "
     "resources point at them, for labrig run --bench. Each port bounds its input lines and "
     "the replies a client leaves unread (logged on stderr). Exit 130 after Ctrl-C, 143 after "
@@ -76,6 +76,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="what the written bench file uses for the instruments served both "
                        "ways: their HiSLIP port (default, as a lab reaches a LAN generator or "
                        "scope) or their raw socket")
+    serve.add_argument("--clock", choices=("wall", "served"), default="wall",
+                       help="the served world's time: 'wall' (default: it runs with the wall "
+                       "clock, waits take real time) or 'served' (its own clock, which the "
+                       "bench's waits advance at once over the control port, as --sim does; "
+                       "the written bench file says [bench] clock = \"served\")")
     serve.add_argument("--host", default="127.0.0.1",
                        help="address the TCP instruments listen on (default 127.0.0.1: this "
                        "machine only; 0.0.0.0: every interface)")
@@ -138,8 +143,11 @@ def serve_command(args: argparse.Namespace) -> int:
     from labrig.bench.config import load_bench
     from labrig.bench.serve import serve_bench, served_bench_text
 
+    from labrig.clock import RealClock, VirtualClock
+
     config = load_bench(args.bench)
-    group = serve_bench(config, host=args.host, max_clients=args.max_clients)
+    clock = VirtualClock() if args.clock == "served" else RealClock()
+    group = serve_bench(config, clock, host=args.host, max_clients=args.max_clients)
     stop = threading.Event()
     received: list[int] = []
 
@@ -154,7 +162,7 @@ def serve_command(args: argparse.Namespace) -> int:
             print(f"{name} {group[name]}")
         if args.write_bench:
             with open(args.write_bench, "w") as fh:
-                fh.write(served_bench_text(config, group, lan=args.lan))
+                fh.write(served_bench_text(config, group, lan=args.lan, clock=args.clock))
             print(f"bench file {args.write_bench}")
         print("serving; Ctrl-C to stop", flush=True)
         stop.wait()

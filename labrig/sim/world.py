@@ -239,6 +239,11 @@ class SimWorld:
             self._burst = None
             self._drive_changed()
 
+    def sync(self) -> None:
+        """Integrate the physics up to the clock's time (a served clock's ``WAIT`` calls it, so
+        the wait's cost is paid before the reply, not by the next instrument read)."""
+        self._sync()
+
     def catch_up(self, max_s: float) -> None:
         """Integrate at most ``max_s`` (s) of the way from physics time towards the clock's time
         (a served world's ticker calls it, so a read never waits for a long stretch)."""
