@@ -12,12 +12,13 @@ from pathlib import Path
 
 
 @contextlib.contextmanager
-def sim_serve(directory: Path, expect: str) -> Iterator[tuple[dict[str, str], Path]]:
-    """Start `labrig sim serve --write-bench DIRECTORY/served.toml`; yield ``(resources,
-    bench file)`` once it prints ``serving`` (``resources``: name -> resource, which must hold
-    ``expect``, within 120 s); terminated on leaving."""
+def sim_serve(directory: Path, expect: str,
+              clock: str = "wall") -> Iterator[tuple[dict[str, str], Path]]:
+    """Start `labrig sim serve --clock CLOCK --write-bench DIRECTORY/served.toml`; yield
+    ``(resources, bench file)`` once it prints ``serving`` (``resources``: name -> resource,
+    which must hold ``expect``, within 120 s); terminated on leaving."""
     bench_file = directory / "served.toml"
-    proc = subprocess.Popen([sys.executable, "-m", "labrig.cli", "sim", "serve",
+    proc = subprocess.Popen([sys.executable, "-m", "labrig.cli", "sim", "serve", "--clock", clock,
                              "--write-bench", str(bench_file)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

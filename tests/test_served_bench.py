@@ -1,10 +1,14 @@
 """A campaign over the wire: `labrig sim serve` serves the instruments (TCP, pty) and the bench's
 mechanics (a control port); the bench file it writes runs the five protocols with no one at the
-bench, and gives the points `--sim` gives within the emulators' noise. A terminal operator on the
-served bench moves the served screw when the person confirms."""
+bench, and gives the points `--sim` gives within the emulators' noise, on the wall clock and on
+the served world's own clock (`sim serve --clock served`), whose time advances as the bench's
+waits say. A terminal operator on the served bench moves the served screw when the person
+confirms."""
 
 import io
 import sys
+import tomllib
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -21,24 +25,21 @@ from served_process import sim_serve
 
 pytestmark = pytest.mark.timeout(600)
 
-#: a short campaign: every protocol, few points, short windows
-SHORT = {
-    "amplitude_frequency": {"frequency_start_hz": 1000.0, "frequency_stop_hz": 3000.0,
-                            "n_frequencies": 3, "points": 2000, "cycles": 10,
-                            "settle_cycles": 20},
-    "preload": {"preload_start_n": 2.0, "preload_stop_n": 6.0, "preload_step_n": 2.0,
-                "both_directions": False, "window_s": 0.1, "force_readings": 10},
-    "mechanical": {"load_step_n": 0.2, "load_max_n": 0.4, "window_s": 0.1,
-                   "force_readings": 10},
-    "frequency_speed": {"frequency_start_hz": 1500.0, "frequency_stop_hz": 3000.0,
-                        "n_frequencies": 2, "window_s": 0.1, "force_readings": 10},
-    "step_resolution": {"cycles_list": "20,100", "repeats": 1},
-}
+#: a short campaign: every protocol, few points, short windows (shared with the benchmark)
+SHORT = tomllib.loads((resources.files("labrig.data.examples") / "rehearsal-short.toml")
+                      .read_text(encoding="utf-8"))
 
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     with sim_serve(tmp_path_factory.mktemp("served"), expect="operator") as served:
+        yield served
+
+
+@pytest.fixture(scope="module")
+def served_clock(tmp_path_factory):
+    with sim_serve(tmp_path_factory.mktemp("served-clock"), expect="operator",
+                   clock="served") as served:
         yield served
 
 
@@ -56,7 +57,15 @@ def test_the_written_bench_names_a_served_operator_on_the_control_port(served):
 
 
 def test_a_campaign_over_the_wire_gives_the_points_of_sim(served, tmp_path):
-    _, bench_file = served
+    _campaign_agrees_with_sim(served[1], tmp_path)
+
+
+def test_a_campaign_on_the_served_clock_gives_the_points_of_sim(served_clock, tmp_path):
+    assert load_bench(served_clock[1])["bench"]["clock"] == "served"
+    _campaign_agrees_with_sim(served_clock[1], tmp_path)
+
+
+def _campaign_agrees_with_sim(bench_file, tmp_path):
     wire = run_campaign(bench_file, out=tmp_path / "wire.h5", progress=False, fit=False,
                         report=False, overrides=SHORT)
     sim = run_campaign(bench_file, sim=True, out=tmp_path / "sim.h5", progress=False,
@@ -92,6 +101,89 @@ def test_a_campaign_over_the_wire_gives_the_points_of_sim(served, tmp_path):
     np.testing.assert_allclose(w["amplitude_m"], s["amplitude_m"], rtol=0.05)
     w, s = got["step_resolution"][1], want["step_resolution"][1]
     np.testing.assert_allclose(w["displacement_m"], s["displacement_m"], rtol=0.15, atol=2e-7)
+
+
+def _motion(bench, waits_s):
+    """Drive the motor as the protocols do (2.5 kHz, 100 Vpp, +50 V), settle 0.3 s on the bench
+    clock, then the encoder's position change (m) over each bench-clock wait in ``waits_s``."""
+    bench.operator.hands.set_load(0.0)
+    bench.operator.hands.set_preload(4.0)
+    bench.drive.apply(2500.0, 100.0, 50.0)
+    try:
+        bench.clock.wait(0.3)
+        moves = []
+        for dt in waits_s:
+            x0 = bench.encoder.position_m()
+            bench.clock.wait(dt)
+            moves.append(bench.encoder.position_m() - x0)
+        return np.array(moves)
+    finally:
+        bench.drive.off()
+
+
+def test_the_served_world_advances_as_the_bench_clock_says(served_clock):
+    from labrig.instruments.usdigital_qsb.driver import REG_TIMESTAMP, TIMESTAMP_TICK_S
+
+    _, bench_file = served_clock
+    with connect(bench_file) as bench:
+        assert bench.clock.virtual and bench.mode == "bench"
+        qsb = bench.parts["encoder"]
+        # the encoder's own time stamps (1/512 s ticks of the served world's time, over its
+        # pty) advance by a bench-clock wait of 3 s, and the bench clock reads the same
+        t0, ticks0 = bench.clock.now_s(), qsb.read_register(REG_TIMESTAMP)
+        bench.clock.wait(3.0)
+        assert bench.clock.now_s() - t0 == pytest.approx(3.0, abs=1e-9)
+        ticks = qsb.read_register(REG_TIMESTAMP) - ticks0
+        assert abs(ticks * TIMESTAMP_TICK_S - 3.0) <= TIMESTAMP_TICK_S
+        # steady motion over the served waits: distance = velocity x bench time (1 um counts)
+        moves = _motion(bench, (0.5, 1.5))
+    assert moves[0] > 2e-4                                      # it moved (> 0.2 mm)
+    assert moves[1] / moves[0] == pytest.approx(3.0, rel=0.01)
+    # and at the velocity the in-process simulation gives for the same drive
+    with connect(bench_file, sim=True) as sim:
+        sim.operator.hands.set_load(0.0)
+        sim.operator.hands.set_preload(4.0)
+        want = _motion(sim, (0.5, 1.5))
+    np.testing.assert_allclose(moves, want, rtol=0.01)
+
+
+def test_a_bench_whose_clock_is_not_the_served_worlds_is_refused(served, served_clock,
+                                                                 tmp_path, capsys):
+    for (_, bench_file), wrong in ((served, "served"), (served_clock, "wall")):
+        text = bench_file.read_text()
+        right = "wall" if wrong == "served" else "served"
+        mine = tmp_path / f"{wrong}.toml"
+        mine.write_text(text.replace(f'clock = "{right}"', f'clock = "{wrong}"'))
+        with pytest.raises(ConnectionError, match=rf"\[bench\] clock = '{wrong}', but the world "
+                           rf"served at \[operator\] control = .* set \[bench\] clock = "
+                           rf"'{right}'"):
+            connect(mine)
+        assert main(["bench", "check", "--bench", str(mine)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("labrig: error:") and f"[bench] clock = '{wrong}'" in err
+
+
+def test_a_bad_clock_value_or_a_served_clock_without_control_is_refused(served, tmp_path,
+                                                                          capsys):
+    text = served[1].read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('clock = "wall"', 'clock = "fast"'))
+    assert main(["bench", "check", "--bench", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"labrig: error: bench file {bad}: [bench] clock = 'fast' is not one of "
+                   f"['wall', 'served'] (what the protocols wait on: 'wall' (the wall clock), "
+                   f"'served' (the own clock of a world served by `labrig sim serve --clock "
+                   f"served`, over [operator] control))"]
+    lone = tmp_path / "lone.toml"
+    lone.write_text(text.replace('clock = "wall"', 'clock = "served"')
+                    .replace('kind = "served"', 'kind = "terminal"')
+                    .replace(f'control = "{served[0]["operator"]}"', 'control = ""'))
+    with pytest.raises(ValueError, match=r"\[bench\] clock = 'served' needs \[operator\] "
+                       r"control.* \(kinds: \['wall', 'served'\]\)"):
+        connect(lone)
+    assert main(["run", "preload", "--bench", str(lone), "--out", str(tmp_path / "x.h5")]) == 2
+    assert "labrig: error:" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()
 
 
 def test_bench_check_lists_the_control_port(served, capsys):

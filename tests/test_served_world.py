@@ -61,3 +61,74 @@ def test_the_ticker_keeps_a_world_near_the_clock_and_stops():
     finally:
         ticker.stop()
     assert not ticker._thread.is_alive()
+
+
+# -- the served clock: the control port's TIME?/WAIT/UNTIL on the world's own virtual clock ------
+
+def _served_clock(world, clock):
+    from labrig.bench.operator import ServedHands
+    from labrig.clock import ServedClock
+    from labrig.sim.hands import HandsEmulator
+    from labrig.transport import LoopbackTransport
+
+    emulator = HandsEmulator(world, clock)
+    sent = []
+    hands = ServedHands(LoopbackTransport(emulator))
+
+    def ask(command):
+        sent.append(command.split()[0])
+        return hands.ask(command)
+
+    return ServedClock(ask), emulator, sent
+
+
+def test_a_served_clock_advances_the_world_in_steps_and_the_physics_follows():
+    from labrig.clock import SERVED_STEP_S
+
+    world, clock = _driven_world()
+    served, _, sent = _served_clock(world, clock)
+    assert served.now_s() == 0.0
+    served.wait(0.35)                       # four WAITs of 0.0875 s (<= SERVED_STEP_S each)
+    assert sent.count("WAIT") == 4 == -(-0.35 // SERVED_STEP_S)
+    assert clock.now_s() == pytest.approx(0.35, abs=1e-12) and served.now_s() == clock.now_s()
+    assert world._t == clock.now_s()        # integrated before each reply, not at the next read
+    served.wait_until(1.0)                  # UNTIL in steps, landing exactly on 1.0 s
+    assert clock.now_s() == 1.0 and sent.count("UNTIL") == 7
+    served.wait_until(0.5)                  # already past: no change
+    assert clock.now_s() == 1.0
+    served.wait(0)
+    assert clock.now_s() == 1.0
+    # the motion over the served waits is the motion of the same waits in-process
+    whole, c2 = _driven_world()
+    c2.wait(1.0)
+    # (stepping changes only where the integrator's steps fall: ~1e-8 relative)
+    np.testing.assert_allclose(world.mover_position_m(), whole.mover_position_m(), rtol=1e-6)
+    with pytest.raises(ValueError, match=r"wait time = -1 s is outside"):
+        served.wait(-1)
+
+
+def test_an_acquisition_moves_the_served_clock_the_bench_reads():
+    world, clock = _driven_world()
+    served, _, _ = _served_clock(world, clock)
+    served.wait(0.2)
+    world.acquire(1e-5, 1000)               # a scope capture of 10 ms in the serving process
+    assert served.now_s() == pytest.approx(0.21, abs=1e-12)
+
+
+def test_the_control_port_refuses_bad_waits_and_a_wall_clock_world():
+    from labrig.clock import RealClock
+    from labrig.sim.hands import HandsEmulator
+
+    world, clock = _driven_world()
+    _, emulator, _ = _served_clock(world, clock)
+    assert emulator.handle("CLOCK?") == "served"
+    assert emulator.handle("WAIT 0.2") == "ERR WAIT 0.2: outside the allowed range [0, 0.1] s"
+    assert emulator.handle("WAIT -1").startswith("ERR WAIT -1: outside")
+    assert emulator.handle("WAIT x") == "ERR WAIT needs a time in s, got 'x'"
+    assert emulator.handle("UNTIL nan") == "ERR UNTIL nan: not a finite time"
+    assert clock.now_s() == 0.0
+    wall = HandsEmulator(world, RealClock())
+    assert wall.handle("CLOCK?") == "wall"
+    assert wall.handle("WAIT 0.01").startswith("ERR WAIT: this world runs on the wall clock")
+    assert float(wall.handle("TIME?")) >= 0
+    assert HandsEmulator(world).handle("TIME?").startswith("ERR unknown command 'TIME?'")
