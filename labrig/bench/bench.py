@@ -223,8 +223,9 @@ def build_emulators(config: BenchConfig, world: SimWorld) -> Emulators:
     return out
 
 
-#: bench time a simulated person takes per adjustment (s): virtual time in-process, wall time on a
-#: served bench (where it only lets the served world's clock move on)
+#: bench time a simulated person takes per adjustment (s): "sim" on a virtual clock (in-process,
+#: or a served world's own clock: it costs no wall time), "served" on a served bench on the wall
+#: clock (where it only lets the served world's clock move on)
 SECONDS_PER_TRY = {"sim": 2.0, "served": 0.02}
 
 
