@@ -184,6 +184,12 @@ def test_a_bad_clock_value_or_a_served_clock_without_control_is_refused(served, 
     assert main(["run", "preload", "--bench", str(lone), "--out", str(tmp_path / "x.h5")]) == 2
     assert "labrig: error:" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()
+    with pytest.raises(SystemExit) as stop:    # argparse refuses it before anything is served
+        main(["sim", "serve", "--clock", "fast"])
+    assert stop.value.code == 2
+    assert capsys.readouterr().err.strip() == (
+        "labrig: error: sim serve: argument --clock: invalid choice: 'fast' (choose from 'wall', "
+        "'served') (see labrig sim serve --help)")
 
 
 def test_bench_check_lists_the_control_port(served, capsys):

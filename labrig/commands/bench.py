@@ -16,6 +16,7 @@ def __getattr__(name: str) -> object:
         return getattr(serve, name)
     raise AttributeError(name)
 
+from labrig.clock import CLOCK_KINDS
 from labrig.commands.numbers import integer
 from labrig.commands.progress_option import add_wire_log_argument
 
@@ -76,7 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="what the written bench file uses for the instruments served both "
                        "ways: their HiSLIP port (default, as a lab reaches a LAN generator or "
                        "scope) or their raw socket")
-    serve.add_argument("--clock", choices=("wall", "served"), default="wall",
+    serve.add_argument("--clock", choices=CLOCK_KINDS, default="wall",
                        help="the served world's time: 'wall' (default: it runs with the wall "
                        "clock, waits take real time) or 'served' (its own clock, which the "
                        "bench's waits advance at once over the control port, as --sim does; "
