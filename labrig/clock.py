@@ -100,11 +100,16 @@ class ServedClock(Clock):
         if seconds == 0:
             return
         n = math.ceil(seconds / SERVED_STEP_S)
+        if seconds / n > SERVED_STEP_S:   # the division rounded down
+            n += 1
         for _ in range(n):
             self._ask(f"WAIT {seconds / n:.17g}")
 
     def wait_until(self, t_s: float) -> None:
         if not math.isfinite(t_s):
             raise ValueError(f"wait until t = {t_s!r} s: not a finite time")
-        while float(self._ask(f"UNTIL {t_s:.17g}")) < t_s:
-            pass
+        last = -math.inf
+        while (now := float(self._ask(f"UNTIL {t_s:.17g}"))) < t_s:
+            if now <= last:
+                raise ConnectionError(f"served clock: UNTIL {t_s:.17g} left the time at {now!r} s")
+            last = now

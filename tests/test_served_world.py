@@ -3,7 +3,9 @@ runs (SimWorld.catch_up), and that gives the motion integrating it at once gives
 
 from __future__ import annotations
 
+import math
 import threading
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -132,3 +134,17 @@ def test_the_control_port_refuses_bad_waits_and_a_wall_clock_world():
     assert wall.handle("WAIT 0.01").startswith("ERR WAIT: this world runs on the wall clock")
     assert float(wall.handle("TIME?")) >= 0
     assert HandsEmulator(world).handle("TIME?").startswith("ERR unknown command 'TIME?'")
+
+
+def test_a_served_clock_splits_any_wait_into_allowed_steps_that_add_up():
+    from labrig.clock import SERVED_STEP_S, ServedClock
+
+    for seconds in (1e-9, 0.1, 0.3, 0.30000000000000004, 0.7, 2.5, 1 / 3, 9.999999999999998):
+        sent = []
+        ServedClock(lambda c: sent.append(float(c.split()[1])) or "0").wait(seconds)
+        fewest = math.ceil(Fraction(seconds) / Fraction(SERVED_STEP_S))   # exact arithmetic
+        assert max(sent) <= SERVED_STEP_S and len(sent) - fewest in (0, 1), (seconds, sent)
+        assert sum(sent) == pytest.approx(seconds, rel=1e-12)
+    # a served world whose time does not move towards the target: an error, not a hang
+    with pytest.raises(ConnectionError, match=r"UNTIL 5 left the time at 1.0 s"):
+        ServedClock(lambda c: "1.0").wait_until(5.0)

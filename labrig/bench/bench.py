@@ -5,8 +5,8 @@ bench file, its model's driver factory builds the part (a driver, or a composite
 vibrometer or the drive chain) on transports opened from the section's resource keys. In
 simulated mode each transport is an in-process loopback carrying the same bytes to the model's
 emulator on one shared :class:`~labrig.sim.world.SimWorld`; on the bench, pyvisa (SCPI
-instruments) and pyserial (serial instruments), with a real clock, or the served world's own clock when
-``[bench] clock = "served"`` (:func:`bench_clock`). The operator is the one
+instruments) and pyserial (serial instruments), with a real clock, or the served world's own
+clock when ``[bench] clock = "served"`` (:func:`bench_clock`). The operator is the one
 ``[operator] kind`` names (:func:`make_operator`): a person at the terminal, or a simulated one
 on the simulated world or on a served bench's control port.
 

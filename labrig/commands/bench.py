@@ -40,8 +40,10 @@ SIM_DESCRIPTION = (
 SERVE_DESCRIPTION = (
     "Serve every emulator of the bench file until stopped: the SCPI instruments on TCP sockets "
     "(127.0.0.1 unless --host), the generator and the scope also over HiSLIP (the bench file "
-    "uses HiSLIP unless --lan socket), the serial ones on pseudo-terminals, and the bench's mechanics and clock "
-    "(preload screw, load weights) on a control port; --write-bench writes a bench file whose "
+    "uses HiSLIP unless --lan socket), the serial ones on pseudo-terminals, and the bench's "
+    "mechanics (preload screw, load weights) and the world's clock on a control port (--clock "
+    "served: a clock of its own, which the bench's waits advance at once, instead of the wall "
+    "clock); --write-bench writes a bench file whose "
     "resources point at them, for labrig run --bench. Each port bounds its input lines and "
     "the replies a client leaves unread (logged on stderr). Exit 130 after Ctrl-C, 143 after "
     "SIGTERM.")
