@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any, Mapping, cast
 
-from labrig.bench.registry import MAX_V, REQUIRED, DriverContext, InstrumentSpec, Key, register
+from labrig.bench.registry import (MAX_V, REQUIRED, DriverContext, InstrumentSpec, Key,
+                                   SectionValues, WorldParts, number, numbers, register)
 from labrig.instrument import InstrumentError, Validator
 from labrig.roles import FunctionGenerator, load_factor
 
@@ -57,15 +58,16 @@ class HVAmplifierSettings:
                              f"above output_min_v = {self.output_min_v!r} V")
 
     @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> HVAmplifierSettings:
-        """From a bench-file table; every field required, no unknown keys."""
+    def from_mapping(cls, mapping: Mapping[str, object]) -> HVAmplifierSettings:
+        """From a bench-file table; every field required, no unknown keys (each value checked
+        a finite number by the constructor)."""
         names = [f.name for f in fields(cls)]
         unknown = sorted(set(mapping) - set(names))
         missing = [n for n in names if n not in mapping]
         if unknown or missing:
             raise ValueError(f"HV amplifier settings: unknown keys {unknown}, missing keys "
                              f"{missing}; expected exactly {names}")
-        return cls(**{n: mapping[n] for n in names})
+        return cls(**{n: cast(float, mapping[n]) for n in names})
 
 
 class HVAmplifier:
@@ -75,7 +77,7 @@ class HVAmplifier:
     model = "HV amplifier (fixed gain, no remote interface)"
     channel_ids = (1, 2)
 
-    def __init__(self, settings: HVAmplifierSettings | Mapping[str, Any], *,
+    def __init__(self, settings: HVAmplifierSettings | Mapping[str, object], *,
                  name: str = "HV amplifier") -> None:
         self.settings = settings if isinstance(settings, HVAmplifierSettings) \
             else HVAmplifierSettings.from_mapping(settings)
@@ -132,7 +134,7 @@ class PiezoDrive:
     limit_readback_tolerance_v = 1e-3
 
     def __init__(self, generator: FunctionGenerator, amplifier: HVAmplifierSettings | HVAmplifier
-                 | Mapping[str, Any], stack_min_v: float, stack_max_v: float, *,
+                 | Mapping[str, object], stack_min_v: float, stack_max_v: float, *,
                  channels: tuple[int, ...] = (1, 2),
                  generator_load_ohm: float = math.inf) -> None:
         self.generator = generator
@@ -325,8 +327,11 @@ STACK_KEYS = {
 
 
 def _drive(ctx: DriverContext) -> PiezoDrive:
-    stacks: StackLimits = ctx.parts["stacks"]
-    return PiezoDrive(ctx.parts["generator"], HVAmplifierSettings(**ctx.values),
+    stacks, generator = ctx.parts["stacks"], ctx.parts["generator"]
+    if not isinstance(stacks, StackLimits) or not isinstance(generator, FunctionGenerator):
+        raise TypeError(f"[amplifier] needs [stacks] StackLimits and a [generator] "
+                        f"FunctionGenerator, got {stacks!r} and {generator!r}")
+    return PiezoDrive(generator, HVAmplifierSettings(**numbers(ctx.values)),
                       stacks.voltage_min_v, stacks.voltage_max_v)
 
 
@@ -336,28 +341,28 @@ def _describe(drive: PiezoDrive) -> str:
             f"{amp.output_min_v:g}..{amp.output_max_v:g} V")
 
 
-def _sim_amplifier(values: Mapping[str, Any]) -> dict[str, object]:
+def _sim_amplifier(values: SectionValues) -> WorldParts:
     from labrig.physics.amplifier import AmplifierSpec  # the simulated world's side only
 
-    return {"amplifier": AmplifierSpec(**values)}
+    return {"amplifier": AmplifierSpec(**numbers(values))}
 
 
-def _check_amplifier(values: Mapping[str, Any],
-                     sections: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    lo, hi = values["output_min_v"], values["output_max_v"]
+def _check_amplifier(values: SectionValues,
+                     sections: Mapping[str, SectionValues]) -> list[str]:
+    lo, hi = number(values, "output_min_v"), number(values, "output_max_v")
     if not hi > lo:
         return [f"[amplifier] output_max_v = {hi!r} V must be above output_min_v = {lo!r} V"]
     s = sections["stacks"]
-    slo, shi = s["voltage_min_v"], s["voltage_max_v"]
+    slo, shi = number(s, "voltage_min_v"), number(s, "voltage_max_v")
     if shi > slo and not (lo <= slo and shi <= hi):
         return [f"[stacks] voltage_min_v..voltage_max_v = [{slo:g}, {shi:g}] V is outside "
                 f"[amplifier] output_min_v..output_max_v = [{lo:g}, {hi:g}] V"]
     return []
 
 
-def _check_stacks(values: Mapping[str, Any],
-                  sections: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    lo, hi = values["voltage_min_v"], values["voltage_max_v"]
+def _check_stacks(values: SectionValues,
+                  sections: Mapping[str, SectionValues]) -> list[str]:
+    lo, hi = number(values, "voltage_min_v"), number(values, "voltage_max_v")
     if not hi > lo:
         return [f"[stacks] voltage_max_v = {hi!r} V must be above voltage_min_v = {lo!r} V"]
     return []
@@ -373,4 +378,4 @@ register(InstrumentSpec(
 register(InstrumentSpec(
     model="piezo_stacks", section="stacks", role="stacks",
     title="the two piezo stacks (passive: their safe voltage range)",
-    keys=STACK_KEYS, driver=lambda ctx: StackLimits(**ctx.values), check=_check_stacks))
+    keys=STACK_KEYS, driver=lambda ctx: StackLimits(**numbers(ctx.values)), check=_check_stacks))

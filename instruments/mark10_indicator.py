@@ -43,7 +43,8 @@ import re
 import numpy as np
 
 from labrig.bench.registry import (MAX_BAUD, MAX_TIMEOUT_S, REQUIRED, DriverContext,
-                                   EmulatorContext, Endpoint, InstrumentSpec, Key, register)
+                                   EmulatorContext, Endpoint, InstrumentSpec, Key, number,
+                                   register)
 from labrig.emulator import Emulator
 from labrig.instrument import Instrument, InstrumentError, Setting
 from labrig.sim.interface import ForceWorld
@@ -387,8 +388,8 @@ def _driver(ctx: DriverContext) -> Mark10Indicator:
 
 def _emulators(ctx: EmulatorContext) -> dict[str, Emulator]:
     v = ctx.values
-    return {"load_cell": Mark10Emulator(ctx.world, resolution_n=v["resolution_n"],
-                                        noise_n=v["noise_n"])}
+    return {"load_cell": Mark10Emulator(ctx.world, resolution_n=number(v, "resolution_n"),
+                                        noise_n=number(v, "noise_n"))}
 
 
 register(InstrumentSpec(

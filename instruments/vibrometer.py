@@ -23,7 +23,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from labrig.bench.registry import (MAX_BAUD, MAX_TIMEOUT_S, REQUIRED, DriverContext,
-                                   EmulatorContext, Endpoint, InstrumentSpec, Key, register)
+                                   EmulatorContext, Endpoint, InstrumentSpec, Key, SectionValues,
+                                   integer, number, register, text)
 from labrig.emulator import Emulator
 from labrig.instruments.keysight_infiniivision import InfiniiVisionEmulator, InfiniiVisionScope
 from labrig.instruments.keysight_infiniivision.emulator import InputFunction
@@ -283,10 +284,10 @@ def _integrate(t_s: np.ndarray, velocity_m_s: np.ndarray) -> np.ndarray:
 def _driver(ctx: DriverContext) -> Vibrometer:
     v = ctx.values
     return Vibrometer(PolytecOFV5000(ctx.transports["vibrometer_controller"]),
-                      InfiniiVisionScope(ctx.transports["scope"]), v["velocity_channel"],
-                      v["displacement_channel"] or None,
-                      reference_channel=v["reference_channel"] or None,
-                      reference_scale_v_per_div=v["reference_scale_v_per_div"])
+                      InfiniiVisionScope(ctx.transports["scope"]), integer(v, "velocity_channel"),
+                      integer(v, "displacement_channel") or None,
+                      reference_channel=integer(v, "reference_channel") or None,
+                      reference_scale_v_per_div=number(v, "reference_scale_v_per_div"))
 
 
 #: what the reference channel can be wired to -> the world's signal (generator volts, or
@@ -302,18 +303,19 @@ def _reference_input(signal: str, gain_v_per_v: float) -> InputFunction:
 
 def _emulators(ctx: EmulatorContext) -> Mapping[str, Emulator]:
     v = ctx.values
-    controller = PolytecOFV5000Emulator(ctx.world,
-                                        velocity_range_mm_s_per_v=v["velocity_range_mm_s_per_v"])
-    inputs: dict[int, InputFunction] = {v["velocity_channel"]: controller.velocity_output_v}
-    if v["displacement_channel"]:
-        inputs[v["displacement_channel"]] = controller.displacement_output_v
-    if v["reference_channel"]:
-        inputs[v["reference_channel"]] = _reference_input(v["reference_signal"],
-                                                          v["reference_gain_v_per_v"])
+    controller = PolytecOFV5000Emulator(
+        ctx.world, velocity_range_mm_s_per_v=number(v, "velocity_range_mm_s_per_v"))
+    inputs: dict[int, InputFunction] = {integer(v, "velocity_channel"):
+                                        controller.velocity_output_v}
+    if displacement := integer(v, "displacement_channel"):
+        inputs[displacement] = controller.displacement_output_v
+    if reference := integer(v, "reference_channel"):
+        inputs[reference] = _reference_input(text(v, "reference_signal"),
+                                             number(v, "reference_gain_v_per_v"))
     return {"vibrometer_controller": controller, "scope": InfiniiVisionEmulator(ctx.world, inputs)}
 
 
-def _check(values: Mapping[str, Any], sections: Mapping[str, Mapping[str, Any]]) -> list[str]:
+def _check(values: SectionValues, sections: Mapping[str, SectionValues]) -> list[str]:
     keys = [k for k in ("velocity_channel", "displacement_channel", "reference_channel")
             if values[k]]
     return [f"[vibrometer] {a} and {b} are both {values[a]}: they must differ "

@@ -38,7 +38,8 @@ spaces, so it does not matter); the error codes (not public; the emulator uses
 from __future__ import annotations
 
 from labrig.bench.registry import (MAX_BAUD, MAX_TIMEOUT_S, REQUIRED, DriverContext,
-                                   EmulatorContext, Endpoint, InstrumentSpec, Key, register)
+                                   EmulatorContext, Endpoint, InstrumentSpec, Key, number,
+                                   register)
 from labrig.emulator import Emulator
 from labrig.instruments.usdigital_qsb.driver import (REG_EOR, CountUnwrapper, QSBEncoder, QSBRecord,
                                                      QSBVersion, format_record, parse_record,
@@ -57,12 +58,12 @@ DEFAULT_NOISE_M = 1.5e-8
 
 def _driver(ctx: DriverContext) -> QSBEncoder:
     return QSBEncoder(ctx.transports["encoder"],
-                      resolution_m_per_count=ctx.values["resolution_m_per_count"])
+                      resolution_m_per_count=number(ctx.values, "resolution_m_per_count"))
 
 
 def _emulators(ctx: EmulatorContext) -> dict[str, Emulator]:
-    return {"encoder": QSBEmulator(ctx.world, ctx.values["resolution_m_per_count"],
-                                   noise_m=ctx.values["noise_m"])}
+    return {"encoder": QSBEmulator(ctx.world, number(ctx.values, "resolution_m_per_count"),
+                                   noise_m=number(ctx.values, "noise_m"))}
 
 
 register(InstrumentSpec(

@@ -22,7 +22,7 @@ import functools
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Callable, cast
 
 import numpy as np
 
@@ -37,6 +37,7 @@ from labrig.clock import Clock, RealClock, VirtualClock
 from labrig.transport import LoopbackTransport, Transport, default_name
 
 if TYPE_CHECKING:  # pragma: no cover
+    from labrig.bench.registry import WorldParts
     from labrig.emulator import Emulator
     from labrig.sim.world import SimWorld
 
@@ -80,14 +81,15 @@ class Bench:
     def spec(self, section: str) -> InstrumentSpec:
         return self.config.spec(section)
 
-    def role(self, role: str) -> Any:
-        """The part playing ``role`` (``"drive"``, ``"force_sensor"``...)."""
+    def role(self, role: str) -> object:
+        """The part playing ``role`` (``"drive"``, ``"force_sensor"``...); :func:`connect`
+        checked it provides the role's interface (``labrig.roles.ROLE_INTERFACES``)."""
         for section, part in self.parts.items():
             if self.spec(section).role == role:
                 return part
         raise LookupError(f"bench {self.config.source}: no section plays the role {role!r}")
 
-    def __getattr__(self, name: str) -> Any:
+    def __getattr__(self, name: str) -> object:
         parts = self.__dict__.get("parts")
         if parts is not None and name in parts:
             return parts[name]
@@ -95,19 +97,19 @@ class Bench:
 
     @property
     def drive(self) -> Drive:
-        return self.role(registry.PROTOCOL_ROLES["drive"])
+        return cast(Drive, self.role(registry.PROTOCOL_ROLES["drive"]))
 
     @property
     def encoder(self) -> Encoder:
-        return self.role(registry.PROTOCOL_ROLES["encoder"])
+        return cast(Encoder, self.role(registry.PROTOCOL_ROLES["encoder"]))
 
     @property
     def load_cell(self) -> ForceSensor:
-        return self.role(registry.PROTOCOL_ROLES["load_cell"])
+        return cast(ForceSensor, self.role(registry.PROTOCOL_ROLES["load_cell"]))
 
     @property
     def vibrometer(self) -> Vibrometer:
-        return self.role(registry.PROTOCOL_ROLES["vibrometer"])
+        return cast(Vibrometer, self.role(registry.PROTOCOL_ROLES["vibrometer"]))
 
     def for_protocols(self) -> BenchView:
         """What a protocol gets: the drive, encoder, load cell, vibrometer, operator and clock."""
@@ -196,8 +198,8 @@ def build_world(config: BenchConfig, clock: Clock) -> SimWorld:
     from labrig.physics import load_motor
     from labrig.sim.world import SimWorld
 
-    b = config["bench"]
-    parts: dict[str, Any] = {}
+    b = config.bench
+    parts: WorldParts = {}
     for section in config.models:
         contribute = config.spec(section).world
         if contribute is not None:
@@ -233,7 +235,7 @@ def operator_kind(config: BenchConfig, simulated: bool) -> str:
     cannot give it (a simulated person needs a simulated bench or a served one's control port)."""
     from labrig.bench.config import OPERATOR_KINDS
 
-    op = config["operator"]
+    op = config.operator
     kind, control = op["kind"], op["control"]
     where = f"bench file {config.source}: [operator]"
     hands = simulated or bool(control)
@@ -255,7 +257,7 @@ def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
     """The operator of :func:`operator_kind`, acting on the bench's hands: the simulated world
     in-process, or the control port of a served bench (``[operator] control``; with ``--sim``
     the in-process world replaces it, as it replaces every served instrument)."""
-    op = config["operator"]
+    op = config.operator
     kind = operator_kind(config, simulated)
     hands: Hands | None = world
     if not simulated and op["control"]:
@@ -263,7 +265,7 @@ def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
                              f"bench file {config.source}: [operator]")
     if kind == "terminal":
         return TerminalOperator(hands=hands)
-    rng = world.rng if world is not None else np.random.default_rng(config["bench"]["seed"])
+    rng = world.rng if world is not None else np.random.default_rng(config.bench["seed"])
     assert hands is not None   # operator_kind: a simulated person has the world or a control port
     return SimulatedOperator(hands, clock, rng, setting_error_n=op["setting_error_n"],
                              seconds_per_try=SECONDS_PER_TRY["sim" if simulated else "served"])

@@ -135,11 +135,11 @@ def check_bench(config: BenchConfig | str | None = None, *, sim: bool | None = N
             log.info("[%s] %s: %s", s, spec.model, "answered" if results[s].ok
                      else results[s].error)
         out = [results[s] for s in config.models]
-        control = config["operator"]["control"]
+        control = config.operator["control"]
         try:
             operator_kind(config, simulated)
         except ValueError as exc:
-            out.append(CheckResult("operator", f"kind {config['operator']['kind']}",
+            out.append(CheckResult("operator", f"kind {config.operator['kind']}",
                                    f"control={control or '-'}", False, error=fault_text(exc)))
         else:
             if control and not simulated:
@@ -162,7 +162,7 @@ def _check_control(config: BenchConfig, control: str) -> CheckResult:
     from labrig.bench.bench import served_hands
 
     try:
-        hands = served_hands(control, config["operator"]["control_timeout_s"], "[operator]")
+        hands = served_hands(control, config.operator["control_timeout_s"], "[operator]")
     except Exception as exc:  # noqa: BLE001
         text = fault_text(exc)
         if not text.startswith("[operator]"):

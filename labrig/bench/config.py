@@ -17,12 +17,12 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, TypedDict, cast
 
 from labrig.bench import registry
-from labrig.bench.registry import REQUIRED, Key
+from labrig.bench.registry import REQUIRED, BenchValue, Key, SectionValues
 
-__all__ = ["REQUIRED", "CORE_SCHEMA", "BenchConfig", "default_bench_path", "load_bench",
+__all__ = ["REQUIRED", "CORE_SCHEMA", "BenchSection", "OperatorSection", "BenchConfig", "default_bench_path", "load_bench",
            "parse_bench", "schema", "section_defaults"]
 
 NUMBER = (int, float)
@@ -65,18 +65,46 @@ CORE_SCHEMA: dict[str, dict[str, Key]] = {
 _FIRST, _LAST = ("bench",), ("operator",)
 
 
+class BenchSection(TypedDict):
+    """``[bench]`` parsed (:data:`CORE_SCHEMA`)."""
+
+    name: str
+    motor: str
+    seed: int
+    steps_per_cycle: int
+
+
+class OperatorSection(TypedDict):
+    """``[operator]`` parsed (:data:`CORE_SCHEMA`); times in s, forces in N."""
+
+    kind: str
+    control: str
+    control_timeout_s: float
+    setting_error_n: float
+
+
 @dataclass(frozen=True)
 class BenchConfig:
     """A parsed bench file: ``sections[section][key]`` with defaults filled in, the model each
     instrument section selected (``models[section]``), the text and where it came from."""
 
-    sections: dict[str, dict[str, Any]]
+    sections: dict[str, dict[str, BenchValue]]
     text: str
     source: str
     models: dict[str, str] = field(default_factory=dict)
 
-    def __getitem__(self, section: str) -> dict[str, Any]:
+    def __getitem__(self, section: str) -> dict[str, BenchValue]:
         return self.sections[section]
+
+    @property
+    def bench(self) -> BenchSection:
+        """``[bench]``, typed (its keys and types are :data:`CORE_SCHEMA`'s, checked)."""
+        return cast(BenchSection, self.sections["bench"])
+
+    @property
+    def operator(self) -> OperatorSection:
+        """``[operator]``, typed (its keys and types are :data:`CORE_SCHEMA`'s, checked)."""
+        return cast(OperatorSection, self.sections["operator"])
 
     def spec(self, section: str) -> registry.InstrumentSpec:
         """The registered model of an instrument section."""
@@ -84,7 +112,7 @@ class BenchConfig:
 
     def resources(self) -> list[tuple[str, str, str]]:
         """``(section, key, resource)`` of every endpoint of every instrument."""
-        return [(s, ep.resource_key, self.sections[s][ep.resource_key])
+        return [(s, ep.resource_key, str(self.sections[s][ep.resource_key]))
                 for s in self.models for ep in self.spec(s).endpoints]
 
     @property
@@ -101,8 +129,12 @@ def schema(section: str, model: str | None = None) -> dict[str, Key]:
 
 
 def section_defaults(section: str, model: str | None = None) -> dict[str, Any]:
-    """The defaults of a section's keys (REQUIRED keys left out): the one place they are written."""
-    return {k: key.default for k, key in schema(section, model).items() if not key.required}
+    """The defaults of a section's keys (REQUIRED keys left out): the one place they are written.
+
+    Values are :data:`BenchValue`\\ s (typed ``Any`` for the fit's dataclass defaults; typed
+    reads: :func:`labrig.bench.registry.number` and its siblings)."""
+    return {k: v for k, key in schema(section, model).items()
+            if (v := key.default_value) is not None}
 
 
 def default_bench_path() -> Path:
@@ -141,7 +173,7 @@ def parse_bench(text: str, source: str = "<bench>", *,
     missing = [s for s in registry.required_sections() if s not in raw]
     if missing:
         raise ValueError(f"bench file {source}: missing instrument section(s) {missing}")
-    sections: dict[str, dict[str, Any]] = {}
+    sections: dict[str, dict[str, BenchValue]] = {}
     models: dict[str, str] = {}
     for name in order:
         if name not in CORE_SCHEMA and name not in raw:
@@ -168,17 +200,17 @@ def parse_bench(text: str, source: str = "<bench>", *,
         if bad:
             raise ValueError(f"bench file {source}: unknown key(s) {bad} in [{name}]; "
                              f"allowed: {allowed}")
-        values: dict[str, Any] = {}
+        values: dict[str, BenchValue] = {}
         for key, decl in keys.items():
             if key in given:
                 values[key] = decl.check(given[key], f"bench file {source}: [{name}] {key}")
-            elif decl.required:
+            elif (default := decl.default_value) is None:
                 raise ValueError(f"bench file {source}: [{name}] is missing {key!r} "
                                  f"({decl.doc})")
             else:
-                values[key] = decl.default
+                values[key] = default
         sections[name] = values
-    motor = sections["bench"]["motor"]
+    motor = str(sections["bench"]["motor"])
     if base_dir is not None and _is_path(motor) and not Path(motor).is_absolute():
         sections["bench"]["motor"] = str(Path(base_dir) / motor)
     problems = _cross_check(sections, models)
@@ -191,7 +223,7 @@ def _is_path(motor: str) -> bool:
     return motor.endswith(".toml") or "/" in motor or "\\" in motor
 
 
-def _cross_check(sections: Mapping[str, Mapping[str, Any]], models: Mapping[str, str]) -> list[str]:
+def _cross_check(sections: Mapping[str, SectionValues], models: Mapping[str, str]) -> list[str]:
     problems: list[str] = []
     for section, model in models.items():
         spec = registry.spec(section, model)

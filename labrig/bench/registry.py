@@ -27,15 +27,18 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from importlib import metadata
-from typing import TYPE_CHECKING, Any, Callable, Generic, Iterable, Mapping, Protocol, TypeVar
+from typing import TYPE_CHECKING, Callable, Generic, Iterable, Mapping, Protocol, TypedDict, TypeVar
 
 if TYPE_CHECKING:  # pragma: no cover
     from labrig.emulator import Emulator
     from labrig.instrument import Instrument
+    from labrig.physics.amplifier import AmplifierSpec
     from labrig.sim.interface import World
     from labrig.transport import Transport
 
-__all__ = ["REQUIRED", "Key", "Endpoint", "DriverContext", "EmulatorContext", "InstrumentSpec",
+__all__ = ["REQUIRED", "BenchValue", "SectionValues", "WorldParts", "number", "integer", "text",
+           "numbers", "Key", "Endpoint",
+           "DriverContext", "EmulatorContext", "InstrumentSpec",
            "register", "unregister", "sections", "models", "spec",
            "BUILTIN_MODULES", "ENTRY_POINT_GROUP", "PROTOCOL_ROLES", "required_sections",
            "MAX_BAUD", "MAX_TIMEOUT_S", "MAX_V"]
@@ -49,6 +52,41 @@ class _Required:
 
 #: marks a key that a bench file must give
 REQUIRED = _Required()
+
+#: a bench-file value as its :class:`Key` accepted it (a number key's value is a float)
+BenchValue = str | int | float | bool
+#: one parsed bench-file section: key -> value, defaults filled in
+SectionValues = Mapping[str, BenchValue]
+
+
+def number(values: SectionValues, key: str) -> float:
+    """``values[key]`` of a number key (``TypeError`` for a string or a boolean: a schema
+    that does not declare ``key`` a number)."""
+    v = values[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"bench-file key {key!r} = {v!r} is not a number")
+    return float(v)
+
+
+def integer(values: SectionValues, key: str) -> int:
+    """``values[key]`` of an ``int`` key (``TypeError`` for any other value)."""
+    v = values[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise TypeError(f"bench-file key {key!r} = {v!r} is not an integer")
+    return v
+
+
+def text(values: SectionValues, key: str) -> str:
+    """``values[key]`` of a ``str`` key (``TypeError`` for any other value)."""
+    v = values[key]
+    if not isinstance(v, str):
+        raise TypeError(f"bench-file key {key!r} = {v!r} is not a string")
+    return v
+
+
+def numbers(values: SectionValues) -> dict[str, float]:
+    """A section of number keys only, as floats (the keyword arguments of a settings class)."""
+    return {k: number(values, k) for k in values}
 
 #: the modules of labrig's own instruments, in bench-file section order
 BUILTIN_MODULES = ("labrig.instruments.keysight_33500b", "labrig.instruments.hv_amplifier",
@@ -76,7 +114,7 @@ class Key:
     whatever the range); a TOML boolean is never a number; an ``int`` key takes no float."""
 
     type: type | tuple[type, ...]
-    default: object
+    default: BenchValue | _Required
     doc: str
     unit: str = ""
     lo: float = -math.inf
@@ -89,13 +127,19 @@ class Key:
     def required(self) -> bool:
         return self.default is REQUIRED
 
-    def check(self, value: object, where: str) -> object:
+    @property
+    def default_value(self) -> BenchValue | None:
+        """The default, None for a REQUIRED key."""
+        return None if isinstance(self.default, _Required) else self.default
+
+    def check(self, value: object, where: str) -> BenchValue:
         """``value`` if allowed, else ``ValueError`` starting with ``where`` (file, section, key)."""
         meaning = self.doc
         types = self.type if isinstance(self.type, tuple) else (self.type,)
         if float in types and int not in types:
             types = (*types, int)  # TOML writes 2 for 2.0
-        if isinstance(value, bool) and bool not in types or not isinstance(value, types):
+        if isinstance(value, bool) and bool not in types or not isinstance(value, types) \
+                or not isinstance(value, (str, int, float)):
             raise ValueError(f"{where} = {value!r} must be {_type_name(self.type)} ({meaning})")
         if self.choices and value not in self.choices:
             raise ValueError(f"{where} = {value!r} is not one of {list(self.choices)} ({meaning})")
@@ -155,20 +199,21 @@ class Endpoint:
         """How ``labrig sim serve`` offers it: ``"tcp"`` (VISA) or ``"pty"`` (serial)."""
         return "tcp" if self.kind == "visa" else "pty"
 
-    def open(self, values: Mapping[str, Any]) -> Transport:
+    def open(self, values: SectionValues) -> Transport:
         """The real transport to ``values[resource_key]``, named after the endpoint."""
         from labrig.transport import default_name
 
-        timeout = float(values[self.timeout_key])
+        timeout = number(values, self.timeout_key)
         name = default_name(self.name)   # the wire log's labrig.wire.<name>
         if self.kind == "visa":
             from labrig.transport.visa import VisaTransport
 
-            return VisaTransport(values[self.resource_key], timeout_s=timeout, name=name)
+            return VisaTransport(text(values, self.resource_key), timeout_s=timeout, name=name)
         from labrig.transport.serial import SerialTransport
 
         assert self.baudrate_key is not None
-        return SerialTransport(values[self.resource_key], baudrate=values[self.baudrate_key],
+        return SerialTransport(text(values, self.resource_key),
+                               baudrate=integer(values, self.baudrate_key),
                                timeout_s=timeout, name=name)
 
 
@@ -176,7 +221,7 @@ class BenchSections(Protocol):
     """A parsed bench file as a factory sees it (:class:`labrig.bench.config.BenchConfig`):
     ``config[section][key]``, defaults filled in."""
 
-    def __getitem__(self, section: str) -> dict[str, Any]: ...
+    def __getitem__(self, section: str) -> SectionValues: ...
 
 
 @dataclass(frozen=True)
@@ -185,9 +230,9 @@ class DriverContext:
     transport per endpoint (``transports[endpoint.name]``), the parts already built for the
     sections it ``requires`` (``parts[section]``) and the whole bench ``config``."""
 
-    values: Mapping[str, Any]
+    values: SectionValues
     transports: Mapping[str, Transport]
-    parts: Mapping[str, Any]
+    parts: Mapping[str, object]
     config: BenchSections
 
 
@@ -196,9 +241,15 @@ class EmulatorContext:
     """What an emulator factory gets: its section's ``values``, the simulated ``world`` (typed
     :class:`labrig.sim.interface.World`) and the whole bench ``config``."""
 
-    values: Mapping[str, Any]
+    values: SectionValues
     world: World
     config: BenchSections
+
+
+class WorldParts(TypedDict, total=False):
+    """What parts give the simulated world (:class:`labrig.sim.world.SimWorld` keywords)."""
+
+    amplifier: AmplifierSpec
 
 
 #: the type of the part a spec's driver factory builds
@@ -241,8 +292,8 @@ class InstrumentSpec(Generic[P]):
     describe: Callable[[P], str] | None = None
     reading: Callable[[P], str] | None = None
     prepare: Callable[[P], None] | None = None
-    world: Callable[[Mapping[str, Any]], Mapping[str, Any]] | None = None
-    check: Callable[[Mapping[str, Any], Mapping[str, Mapping[str, Any]]], list[str]] | None = None
+    world: Callable[[SectionValues], WorldParts] | None = None
+    check: Callable[[SectionValues, Mapping[str, SectionValues]], list[str]] | None = None
     order: int = field(default=0, compare=False)
 
     def __post_init__(self) -> None:
@@ -276,9 +327,9 @@ class InstrumentSpec(Generic[P]):
             return {self.endpoints[0].name: part}
         return {}
 
-    def defaults(self) -> dict[str, object]:
+    def defaults(self) -> dict[str, BenchValue]:
         """Keys with a default (REQUIRED keys left out)."""
-        return {k: key.default for k, key in self.keys.items() if not key.required}
+        return {k: v for k, key in self.keys.items() if (v := key.default_value) is not None}
 
 
 # -- the registry ----------------------------------------------------------------------------------
@@ -338,7 +389,7 @@ def load(*, force: bool = False) -> None:
                           RuntimeWarning, stacklevel=2)
 
 
-def _specs_from(obj: Any, name: str) -> Iterable[InstrumentSpec]:
+def _specs_from(obj: object, name: str) -> Iterable[InstrumentSpec]:
     if isinstance(obj, InstrumentSpec):
         return [obj]
     if isinstance(obj, type(importlib)):  # a module: importing it registered its specs

@@ -35,6 +35,7 @@ from labrig.transport.hislip import HislipServer
 
 if TYPE_CHECKING:  # pragma: no cover
     from labrig.bench.config import BenchConfig
+    from labrig.bench.registry import BenchValue
     from labrig.emulator import Emulator
     from labrig.clock import Clock
     from labrig.sim.world import SimWorld
@@ -675,7 +676,7 @@ def served_bench_text(config: BenchConfig, resources: Mapping[str, str],
     (``[operator] kind = "served"``)."""
     if lan not in LAN_CHOICES:
         raise ValueError(f"lan = {lan!r} is not one of {list(LAN_CHOICES)}")
-    replace: dict[tuple[str, str], object] = {("operator", "kind"): "terminal"}
+    replace: dict[tuple[str, str], BenchValue] = {("operator", "kind"): "terminal"}
     comments: dict[tuple[str, str], str] = {}
     if HANDS in resources:
         replace[("operator", "kind")] = "served"

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # pragma: no cover
     from labrig.bench.config import BenchConfig
-    from labrig.bench.registry import Key
+    from labrig.bench.registry import BenchValue, Key
     from labrig.store import Run
 
 __all__ = ["StoredBench", "stored_bench"]
@@ -31,7 +31,7 @@ class StoredBench:
     text: str
     config: BenchConfig | None
     problem: str
-    given: dict[str, dict[str, Any]]
+    given: dict[str, dict[str, object]]
 
     @classmethod
     def parse(cls, text: str, source: str = "<stored bench>") -> StoredBench:
@@ -63,7 +63,7 @@ class StoredBench:
                 return None
         return keys.get(key)
 
-    def given_value(self, section: str, key: str) -> Any:
+    def given_value(self, section: str, key: str) -> BenchValue | None:
         """``[section] key`` as the text gives it, if the bench-file schema accepts it (checked
         by its ``Key``), else None."""
         if section not in self.given or key not in self.given[section]:
@@ -78,17 +78,19 @@ class StoredBench:
         except ValueError:
             return None
 
-    def value(self, section: str, key: str) -> Any:
+    def value(self, section: str, key: str) -> BenchValue:
         """``[section] key``: the validated bench file's value (defaults filled in), else the
         text's own value the schema accepts, else the schema default of the section's model
-        (None for a key without one)."""
+        (``KeyError`` for a key without one: not in the schema, or required)."""
         if self.config is not None and key in self.config.sections.get(section, {}):
             return self.config.sections[section][key]
         v = self.given_value(section, key)
         if v is not None:
             return v
-        decl = self._key(section, key)
-        return None if decl is None or decl.required else decl.default
+        default = None if (decl := self._key(section, key)) is None else decl.default_value
+        if default is None:
+            raise KeyError(f"[{section}] {key}: not in the stored bench, and no schema default")
+        return default
 
 
 def stored_bench(run: Run) -> StoredBench:

@@ -100,11 +100,11 @@ def _check(args: argparse.Namespace) -> int:
     config, mode, results = check_bench(args.bench, sim=True if args.sim else None)
     failed = [r for r in results if not r.ok]
     if args.json:
-        print(json.dumps({"bench": config["bench"]["name"], "source": config.source,
+        print(json.dumps({"bench": config.bench["name"], "source": config.source,
                           "mode": mode, "ok": not failed,
                           "instruments": [r.as_dict() for r in results]}, indent=2))
     else:
-        print(f"bench: {config['bench']['name']} ({mode}, {config.source})")
+        print(f"bench: {config.bench['name']} ({mode}, {config.source})")
         width = max(len(r.section) for r in results) + 2
         for r in results:
             answer = (r.identity + (f" | {r.reading}" if r.reading else "") if r.ok
