@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from labrig.plotspec import ModelCurves, PlotSpec
-from labrig.runner.protocol import (ImportSpec, Param, Point, Protocol, ReportFigure,
-                                    register_protocol)
+from labrig.runner.protocol import (FitInformation, ImportSpec, Param, Point, Protocol,
+                                    ReportFigure, register_protocol)
 from labrig.protocols import _drive
 from labrig.protocols._measure import mean_force
 
@@ -40,6 +40,9 @@ class AmplitudeFrequency(_drive.FrequencySweep, Protocol):
     figure: ClassVar[str] = "Fig. 19"
     campaign_order: ClassVar[int | None] = 10
     fit_role: ClassVar[str | None] = "amplitude"
+    adds_to_fit: ClassVar[FitInformation | None] = FitInformation(
+        ("k3_n_per_m", "foot_gain_m_per_v"),
+        "the foot amplitude separates k3 from the foot (force) gain")
     imports: ClassVar[ImportSpec | None] = ImportSpec(
         measured=("amplitude_m",), conditions=_drive.IMPORT_CONDITIONS, key=(("frequency_hz",),),
         nonnegative=(*_drive.IMPORT_NONNEGATIVE, "amplitude_m", "amplitude_sigma_m"))

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from labrig.plotspec import ModelCurves, PlotSpec
-from labrig.runner.protocol import (ImportSpec, Param, Point, PointTable, Protocol, ReportFigure,
-                                    register_protocol)
+from labrig.runner.protocol import (FitInformation, ImportSpec, Param, Point, PointTable,
+                                    Protocol, ReportFigure, register_protocol)
 from labrig.protocols import _drive
 from labrig.protocols._measure import encoder_velocity, mean_force
 
@@ -32,6 +32,10 @@ class Mechanical(Protocol):
     figure: ClassVar[str] = "Fig. 20"
     campaign_order: ClassVar[int | None] = 30
     fit_role: ClassVar[str | None] = "velocity"
+    adds_to_fit: ClassVar[FitInformation | None] = FitInformation(
+        ("mu", "gamma", "rail_friction_n"),
+        "the thrust-velocity slope separates mu from gamma and the rail friction",
+        how="hung weights")
     imports: ClassVar[ImportSpec | None] = ImportSpec(
         measured=("load_n", "velocity_m_s", "velocity_sigma_m_s"),
         conditions=_drive.IMPORT_CONDITIONS,

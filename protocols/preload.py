@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from labrig.plotspec import ModelCurves, PlotSpec
-from labrig.runner.protocol import (ImportSpec, Param, Point, PointTable, Protocol, ReportFigure,
-                                    register_protocol)
+from labrig.runner.protocol import (FitInformation, ImportSpec, Param, Point, PointTable,
+                                    Protocol, ReportFigure, register_protocol)
 from labrig.protocols import _drive
 from labrig.protocols._measure import encoder_velocity, mean_force
 
@@ -30,6 +30,9 @@ class PreloadSpeed(Protocol):
     figure: ClassVar[str] = "Fig. 18"
     campaign_order: ClassVar[int | None] = 20
     fit_role: ClassVar[str | None] = "velocity"
+    adds_to_fit: ClassVar[FitInformation | None] = FitInformation(
+        ("k3_n_per_m",), "the speed's preload dependence carries k3 through the contact-force "
+        "amplitude")
     imports: ClassVar[ImportSpec | None] = ImportSpec(
         measured=("velocity_m_s", "velocity_sigma_m_s"), conditions=_drive.IMPORT_CONDITIONS,
         key=(("preload_target_n", "preload_n"), ("direction",)), defaults={"direction": 1.0},

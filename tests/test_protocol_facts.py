@@ -22,9 +22,7 @@ CORE = Path(__file__).resolve().parents[1] / "labrig"
 ALLOWED = {
     ("runner/manual.py", "preload"): "the operator's manual step kinds: setting a preload",
     ("sim/world.py", "preload"): "where the simulated load cell sits: in the preload string",
-    ("fit/advice.py", "preload"): "the quantity a residual range runs over; and, open in the "
-                                  "fit's area, the advice naming the run to add",
-    ("fit/advice.py", "mechanical"): "open in the fit's area: the advice naming the run to add",
+    ("fit/advice.py", "preload"): "the quantity a residual range runs over",
     # open (issue 21): the adaptive variants subclass two protocols by name; a per-protocol
     # adaptive declaration (candidates, cost, model quantity) would remove these
     ("adaptive/cli.py", "preload"): "the adaptive variants' names (open)",
@@ -227,3 +225,45 @@ def test_synthetic_campaign_writes_each_declaring_protocol_in_its_layout(tmp_pat
                 {c: cls.columns[c] for c in run.columns}
             assert run.plot is not None and (run.plot.x, run.plot.y) == (cls.plot.x, cls.plot.y)
         assert [r.status for r in runs] == ["complete", "complete", "aborted"]
+
+
+def _fit_data(velocity_protocols: tuple[str, ...], amplitude_points: int):
+    import pandas as pd
+
+    from labrig.fit.data import FitData, LoadCellSpec
+    from labrig.physics.params import load_motor
+
+    return FitData(path="-", runs_used=(), motor=load_motor("paper"), motor_source="paper",
+                   amplitude=pd.DataFrame({"amplitude_m": [1e-6] * amplitude_points}),
+                   velocity=pd.DataFrame({"protocol": list(velocity_protocols)}),
+                   load_cell=LoadCellSpec(), steps_per_cycle=400, truth=None)
+
+
+def test_each_declared_fit_information_names_fit_parameters():
+    """A protocol's ``adds_to_fit`` names parameters the fit has, and only a protocol the fit
+    reads (``fit_role``) declares one; the three the paper's fit needs all do."""
+    from labrig.fit.parameters import PARAMETERS
+
+    names = {p.name for p in PARAMETERS}
+    declaring = {n: c for n, c in registered_protocols().items() if c.adds_to_fit is not None}
+    assert set(declaring) == {"amplitude_frequency", "preload", "mechanical"}
+    for name, cls in declaring.items():
+        assert cls.fit_role is not None
+        assert cls.adds_to_fit.informs and set(cls.adds_to_fit.informs) <= names, name
+
+
+def test_the_advice_names_the_runs_the_data_lack_from_the_declarations():
+    """The fit's advice line for a missing run is the protocol's declaration (name, figure, how
+    it is taken, why), in campaign order; a run present in the data is not advised."""
+    from labrig.fit.advice import missing_runs
+
+    protocols = registered_protocols()
+    assert missing_runs(_fit_data((), 0)) == [
+        "add an amplitude_frequency run (Fig. 19): "
+        + protocols["amplitude_frequency"].adds_to_fit.why,
+        "add a preload run (Fig. 18): " + protocols["preload"].adds_to_fit.why,
+        "add a mechanical run (Fig. 20, hung weights): " + protocols["mechanical"].adds_to_fit.why]
+    assert missing_runs(_fit_data(("preload",), 3)) == [
+        "add a mechanical run (Fig. 20, hung weights): the thrust-velocity slope separates mu "
+        "from gamma and the rail friction"]
+    assert missing_runs(_fit_data(("preload", "mechanical"), 2)) == []

@@ -1,29 +1,51 @@
 """What to do after a fit: parameters at their bounds, the run that would add the missing
-information, the preset nearest to the fitted motor, and where the model misses the data
-(velocity residuals by run and preload or load range)."""
+information (each protocol's ``adds_to_fit`` declaration), the preset nearest to the fitted
+motor, and where the model misses the data (velocity residuals by run and preload or load
+range)."""
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
 from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation
+from labrig.runner.protocol import fit_protocols
 
-__all__ = ["residuals_by_range", "advice", "nearest_preset"]
+if TYPE_CHECKING:  # pragma: no cover
+    from labrig.fit.ladder import LadderStep
+
+__all__ = ["ResidualRange", "residuals_by_range", "advice", "missing_runs", "nearest_preset"]
+
+
+class ResidualRange(TypedDict):
+    """One range of a run's varied setting (:func:`residuals_by_range`); forces in N."""
+
+    run: str
+    protocol: str
+    variable: str
+    range: str
+    low_n: float
+    high_n: float
+    n: int
+    mean_normalized: float
+    chi2: float
+    chi2_share: float
+
 
 #: ranges a run's velocity points are split into (equal counts) for :func:`residuals_by_range`
 RANGES = 4
 
 
-def residuals_by_range(residuals: dict[str, list[dict[str, Any]]], chi2: float
-                       ) -> list[dict[str, Any]]:
+def residuals_by_range(residuals: Mapping[str, Sequence[Mapping[str, object]]], chi2: float
+                       ) -> list[ResidualRange]:
     """Per run and range of its varied setting (preload in a preload run, load in a
     mechanical run), the used velocity points' count, mean normalised residual and chi2
     (sum of squared normalised residuals; ``chi2_share`` of the fit's ``chi2``)."""
-    out = []
+    out: list[ResidualRange] = []
     for run, rows in residuals.items():
         vel = [r for r in rows if r.get("kind") == "velocity" and r.get("used")]
         if not vel:
@@ -38,7 +60,7 @@ def residuals_by_range(residuals: dict[str, list[dict[str, Any]]], chi2: float
                 continue
             lo, hi = float(values[part].min()), float(values[part].max())
             c2 = float(np.sum(z[part] ** 2))
-            out.append({"run": run, "protocol": vel[0]["protocol"], "variable": variable,
+            out.append({"run": run, "protocol": str(vel[0]["protocol"]), "variable": variable,
                         "range": f"{lo:.3g}-{hi:.3g} N", "low_n": lo, "high_n": hi,
                         "n": int(part.size), "mean_normalized": float(np.mean(z[part])),
                         "chi2": c2, "chi2_share": c2 / chi2 if chi2 > 0 else 0.0})
@@ -73,9 +95,28 @@ def nearest_preset(par: Parametrisation, u: np.ndarray, names: list[str]) -> tup
     return best, dist
 
 
+def missing_runs(data: FitData) -> list[str]:
+    """One line per protocol declaring what its run adds to a fit (``adds_to_fit``) of which
+    ``data`` holds no run, in campaign order: a velocity protocol's runs by their ``protocol``
+    column, an amplitude protocol's by any amplitude point."""
+    present = set(data.velocity["protocol"]) if len(data.velocity) else set()
+    out = []
+    known = list(fit_protocols().values())
+    for cls in sorted(known, key=lambda c: (c.campaign_order is None, c.campaign_order or 0,
+                                            known.index(c))):
+        adds = cls.adds_to_fit
+        has_run = len(data.amplitude) > 0 if cls.fit_role == "amplitude" else cls.name in present
+        if adds is None or has_run:
+            continue
+        where = ", ".join(x for x in (cls.figure, adds.how) if x)
+        article = "an" if cls.name[:1] in "aeiou" else "a"
+        out.append(f"add {article} {cls.name} run{f' ({where})' if where else ''}: {adds.why}")
+    return out
+
+
 def advice(par: Parametrisation, u: np.ndarray, data: FitData, free_names: list[str],
-           identified: dict[str, bool], failed: bool, misfit: list[dict[str, Any]],
-           ladder: list[Any]) -> list[str]:
+           identified: dict[str, bool], failed: bool, misfit: Sequence[ResidualRange],
+           ladder: Sequence[LadderStep]) -> list[str]:
     """One line per thing to do (module docstring); empty for a good fit with every fitted
     parameter identified."""
     out = []
@@ -90,18 +131,9 @@ def advice(par: Parametrisation, u: np.ndarray, data: FitData, free_names: list[
                     1e-12 if b == 0 else 0.0):
                 out.append(f"{q.name} is at its {side} bound {b:.4g} {q.unit}: the best model "
                            "lies outside the physical range searched")
-    protocols = set(data.velocity["protocol"]) if len(data.velocity) else set()
     not_identified = [n for n in free_names if not identified.get(n, True)]
     if not_identified or failed:
-        if len(data.amplitude) == 0:
-            out.append("add an amplitude_frequency run (Fig. 19): the foot amplitude separates "
-                       "k3 from the foot (force) gain")
-        if "mechanical" not in protocols:
-            out.append("add a mechanical run (Fig. 20, hung weights): the thrust-velocity "
-                       "slope separates mu from gamma and the rail friction")
-        if "preload" not in protocols:
-            out.append("add a preload run (Fig. 18): the speed's preload dependence carries "
-                       "k3 through the contact-force amplitude")
+        out += missing_runs(data)
     if failed and misfit:
         worst = max(misfit, key=lambda r: r["chi2"])
         side = "slower" if worst["mean_normalized"] < 0 else "faster"

@@ -130,6 +130,19 @@ FIT_ROLES: tuple[str, ...] = ("amplitude", "velocity")
 
 
 @dataclass(frozen=True)
+class FitInformation:
+    """What a protocol's run adds to a fit (``Protocol.adds_to_fit``), read by the fit's advice
+    when no such run is in the data: ``informs``, the fit parameters its points help identify
+    (names of :data:`labrig.fit.parameters.PARAMETERS`); ``why``, one clause saying how (``"the
+    foot amplitude separates k3 from the foot (force) gain"``); ``how``, an optional note on
+    taking the run (``"hung weights"``)."""
+
+    informs: tuple[str, ...]
+    why: str
+    how: str = ""
+
+
+@dataclass(frozen=True)
 class ReportFigure:
     """A protocol's figure in the report: ``label`` (e.g. ``"Fig. 18: no-load speed vs
     preload"``), ``draw`` the drawer ``draw(run, view, model_label, flags, path) -> path`` and
@@ -264,7 +277,9 @@ class Protocol:
     (``"package.module:function"`` writing the points of a synthetic run with a known motor,
     ``writer(truth, spec, rng) -> (parameters, rows)``; None: not in the synthetic campaign),
     ``model_curves`` (:class:`labrig.plotspec.ModelCurves`: its tables and figure in
-    ``labrig model curves``; None: none).
+    ``labrig model curves``; None: none), ``adds_to_fit`` (:class:`FitInformation`: what its run
+    adds to a fit, the advice when the fit lacks it; None: nothing to advise; needs a
+    ``fit_role``).
     """
 
     name: ClassVar[str] = "protocol"
@@ -281,6 +296,7 @@ class Protocol:
     sources: ClassVar[dict[str, str]] = {}
     synthetic: ClassVar[str | None] = None
     model_curves: ClassVar[ModelCurves | None] = None
+    adds_to_fit: ClassVar[FitInformation | None] = None
 
     values: dict[str, Any] = field(default_factory=dict)
 
@@ -379,6 +395,13 @@ def _check_declaration(cls: type[Protocol]) -> None:
     if cls.fit_role is not None and cls.fit_role not in FIT_ROLES:
         raise ValueError(f"{label} ({name}): fit_role = {cls.fit_role!r} must be one of "
                          f"{list(FIT_ROLES)} or None")
+    if cls.adds_to_fit is not None:
+        if not isinstance(cls.adds_to_fit, FitInformation) or not cls.adds_to_fit.informs:
+            raise ValueError(f"{label} ({name}): adds_to_fit must be a FitInformation naming "
+                             "the fit parameters it informs, or None")
+        if cls.fit_role is None:
+            raise ValueError(f"{label} ({name}): adds_to_fit needs a fit_role (the fit does not "
+                             "read a protocol without one)")
     if cls.report_figure is not None and not isinstance(cls.report_figure, ReportFigure):
         raise ValueError(f"{label} ({name}): report_figure must be a ReportFigure or None")
     if not isinstance(cls.columns, dict) or not cls.columns:
