@@ -18,7 +18,7 @@ from typing import Any, Callable, Generic, Mapping, TypeVar
 
 from labrig.emulator import (DATA_OUT_OF_RANGE, UNDEFINED_HEADER, ScpiEmulator, ScpiError,
                              scpi_bool, scpi_keyword, scpi_number)
-from labrig.instrument import Instrument, InstrumentError, Validator, format_number
+from labrig.instrument import Instrument, InstrumentError, Validator, as_float, format_number
 from labrig.roles import load_factor
 from labrig.sim.interface import GeneratorOutput, GeneratorWorld
 
@@ -63,9 +63,9 @@ def whole(lo: int, hi: int) -> Callable[[str, object], int]:
 def load_validator(lo: float, hi: float) -> Callable[[str, object], float]:
     """A load in ohms in [lo, hi], or ``math.inf`` (high impedance)."""
 
-    def check(label: str, value: Any) -> float:
+    def check(label: str, value: object) -> float:
         try:
-            v = float(value)
+            v = as_float(value)
         except (TypeError, ValueError):
             raise ValueError(f"{label} must be a number of ohms or math.inf, "
                              f"got {value!r}") from None

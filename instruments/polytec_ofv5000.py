@@ -36,13 +36,13 @@ from __future__ import annotations
 
 import re
 from collections import deque
-from typing import Any, Callable, Sequence, overload
+from typing import Callable, Sequence, overload
 
 import numpy as np
 
 from labrig.emulator import Emulator
 from labrig.instrument import Formatter, Instrument, InstrumentError, Setting, SettingOwner, \
-    format_number, one_of, parse_bool
+    as_float, format_number, one_of, parse_bool
 from labrig.sim.interface import Acquisition, NoiseSource
 from labrig.transport import Transport
 
@@ -138,7 +138,7 @@ class _RangeSetting(Setting[float]):
             raise ValueError(f"{obj.label}: {self.name}: this controller has no such decoder")
         return super().__get__(obj, objtype)
 
-    def __set__(self, obj: SettingOwner, value: Any) -> None:
+    def __set__(self, obj: SettingOwner, value: object) -> None:
         if not isinstance(obj, PolytecOFV5000):
             raise TypeError(f"{self.name} is a setting of PolytecOFV5000, not of {obj!r}")
         label = f"{obj.label}: {self.name} [{self.unit}]"
@@ -146,7 +146,7 @@ class _RangeSetting(Setting[float]):
         if not allowed:
             raise ValueError(f"{label}: this controller has no such decoder")
         try:
-            number = float(value)
+            number = as_float(value)
         except (TypeError, ValueError):
             raise ValueError(f"{label} must be a number, got {value!r}") from None
         number = one_of(*allowed)(label, number)

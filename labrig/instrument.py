@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Callable, Generic, Iterator, Mapping, Protocol, TypeVar, overload
+from typing import (Any, Callable, Generic, Iterator, Mapping, Protocol, SupportsFloat, SupportsIndex,
+                    TypeVar, overload)
 
 from labrig.transport import Transport, TransportError, TransportTimeout
 
@@ -68,12 +69,20 @@ class SettingOwner(Protocol):
     def query(self, command: str) -> str: ...
 
 
+def as_float(value: object) -> float:
+    """``float(value)``, typed: ``TypeError`` for what ``float`` does not take."""
+    if not isinstance(value, (SupportsFloat, SupportsIndex, str, bytes)):
+        raise TypeError(f"float() argument must be a string or a real number, not "
+                        f"{type(value).__name__!r}")
+    return float(value)
+
+
 def in_range(lo: float, hi: float) -> Validator:
     """Accept numbers in [lo, hi]; the error names the setting, the allowed range and the unit."""
 
-    def check(label: str, value: Any) -> float:
+    def check(label: str, value: object) -> float:
         try:
-            v = float(value)
+            v = as_float(value)
         except (TypeError, ValueError):
             raise ValueError(f"{label} must be a number, got {value!r}") from None
         if math.isnan(v) or not lo <= v <= hi:
@@ -162,9 +171,13 @@ class Setting(Generic[T]):
              snapshot: bool | None = None) -> Setting[R]: ...
 
     @classmethod
-    def scpi(cls, command: str, doc: str, **kwargs: Any) -> Setting[Any]:
+    def scpi(cls, command: str, doc: str, *, unit: str = "", validator: Validator | None = None,
+             parse: Callable[[str], R] = float,  # type: ignore[assignment]
+             values: TokenMap | None = None, format: Formatter = format_number,
+             snapshot: bool | None = None) -> Setting[R]:
         """An SCPI setting: query ``command?``, set ``command <value>``."""
-        return cls(command + "?", command + " {value}", doc, **kwargs)
+        return cls(command + "?", command + " {value}", doc, unit=unit, validator=validator,
+                   parse=parse, values=values, format=format, snapshot=snapshot)
 
     @overload
     @classmethod
@@ -180,9 +193,13 @@ class Setting(Generic[T]):
                 snapshot: bool | None = None) -> Setting[R]: ...
 
     @classmethod
-    def reading(cls, get: str, doc: str, **kwargs: Any) -> Setting[Any]:
+    def reading(cls, get: str, doc: str, *, unit: str = "", validator: Validator | None = None,
+                parse: Callable[[str], R] = float,  # type: ignore[assignment]
+                values: TokenMap | None = None, format: Formatter = format_number,
+                snapshot: bool | None = None) -> Setting[R]:
         """A read-only value."""
-        return cls(get, None, doc, **kwargs)
+        return cls(get, None, doc, unit=unit, validator=validator, parse=parse, values=values,
+                   format=format, snapshot=snapshot)
 
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name

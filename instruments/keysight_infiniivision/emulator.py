@@ -15,7 +15,7 @@ from labrig.emulator import (ILLEGAL_PARAMETER, ScpiEmulator, ScpiError, scpi_bo
 from labrig.instruments._coverage import Covered, LeftOut
 from labrig.instruments.keysight_infiniivision.driver import CHANNEL_IDS, MAX_POINTS, MIN_POINTS
 from labrig.instruments.keysight_infiniivision.measure import QUANTITIES, Record, measure
-from labrig.sim.interface import AcquisitionWorld
+from labrig.sim.interface import Acquisition, AcquisitionWorld
 
 __all__ = ["InfiniiVisionEmulator"]
 
@@ -494,7 +494,7 @@ class InfiniiVisionEmulator(ScpiEmulator):
         self.acquisitions += 1
         self.running = False
 
-    def _acquire(self, dt: float, n: int) -> Any:
+    def _acquire(self, dt: float, n: int) -> Acquisition | SimpleNamespace:
         if self.world is not None:
             return self.world.acquire(dt, n)
         t = self._own_t_s + dt * np.arange(n)

@@ -15,12 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Callable, TypedDict, TypeVar
 
 from labrig import store
 from labrig.errors import ArchiveDamaged
-from labrig.store.sweeps import sweep_names, sweep_summary
+from labrig.store.snapshot import SettingsSnapshot
+from labrig.store.sweeps import SweepSummary, sweep_names, sweep_summary
 
 
 SHOW_DESCRIPTION = (
@@ -66,7 +68,43 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.set_defaults(func=run_export)
 
 
-def _summary(run: store.Run) -> dict[str, Any]:
+T = TypeVar("T")
+
+
+class RunRow(TypedDict):
+    """One run in ``labrig show`` (``--json``: ``runs``)."""
+
+    run: str
+    protocol: str
+    status: str
+    mode: str
+    points: int
+    traces: int
+    started_utc: object
+    checksum: str
+
+
+class FitRow(TypedDict):
+    """One fit in ``labrig show`` (``--json``: ``fits``)."""
+
+    name: str
+    model_version: str
+    runs_used: list[str]
+    created_utc: str
+
+
+class Listing(TypedDict):
+    """``labrig show FILE --json`` (besides ``file``): runs, fits, sweeps, the damaged parts
+    (HDF5 path, detail) and the half-built ones (HDF5 paths)."""
+
+    runs: list[RunRow]
+    fits: list[FitRow]
+    sweeps: list[SweepSummary]
+    damaged: list[dict[str, str]]
+    half_built: list[str]
+
+
+def _summary(run: store.Run) -> RunRow:
     return {"run": run.name, "protocol": run.protocol, "status": run.status, "mode": run.mode,
             "points": run.n_points, "traces": run.n_traces,
             "started_utc": run.attrs.get("started_utc", ""), "checksum": run.verify().state}
@@ -83,30 +121,33 @@ def _open(path: Path) -> store.Archive:
         raise ValueError(f"{path} can't be read as HDF5: {exc}") from None
 
 
-def _listing(archive: store.Archive) -> dict[str, Any]:
+def _listing(archive: store.Archive) -> Listing:
     """Runs, fits, sweeps, and the parts that are damaged or half-built (not raised: listed)."""
     from labrig.store.fits import read_fit
 
     damaged: list[dict[str, str]] = []
 
-    def attempt(fn: Any, *a: Any) -> Any:
+    def attempt(fn: Callable[..., T], *a: object) -> T | None:
         try:
             return fn(*a)
         except ArchiveDamaged as exc:
             damaged.append({"path": exc.h5path, "detail": exc.detail})
             return None
 
-    rows = []
+    rows: list[RunRow] = []
     for run in attempt(lambda: archive.runs) or []:
         row = attempt(_summary, run)
         if row is not None:
             rows.append(row)
-    fits = []
+    fits: list[FitRow] = []
     fits_group = archive.h5["fits"]
     for name in attempt(lambda: list(fits_group.keys())) or []:
         f = attempt(read_fit, fits_group, name)
         if f is not None:
-            fits.append({k: f[k] for k in ("name", "model_version", "runs_used", "created_utc")})
+            used = f["runs_used"]   # read_fit: the text attributes as str, runs_used a list
+            fits.append({"name": str(f["name"]), "model_version": str(f["model_version"]),
+                         "runs_used": [str(r) for r in used] if isinstance(used, list) else [],
+                         "created_utc": str(f["created_utc"])})
     fits.sort(key=lambda f: (f["created_utc"], f["name"]))
     sweeps = [sw for sw in (attempt(sweep_summary, archive.h5, n)
                             for n in attempt(sweep_names, archive.h5) or []) if sw is not None]
@@ -132,10 +173,11 @@ def run_show(args: argparse.Namespace) -> int:
     else:
         print(f"{args.file}: {len(rows)} run(s), {len(fits)} fit(s), {len(sweeps)} sweep(s)")
         if rows:
-            keys = list(rows[0])
-            width = {k: max(len(k), *(len(str(r[k])) for r in rows)) for k in keys}
+            table: list[Mapping[str, object]] = [r for r in rows]
+            keys = list(table[0])
+            width = {k: max(len(k), *(len(str(r[k])) for r in table)) for k in keys}
             print("  ".join(k.ljust(width[k]) for k in keys).rstrip())
-            for r in rows:
+            for r in table:
                 print("  ".join(str(r[k]).ljust(width[k]) for k in keys).rstrip())
         for f in fits:
             print(f"fit {f['name']}: model {f['model_version']}, runs "
@@ -172,12 +214,12 @@ def _table(rows: list[dict[str, str]], keys: list[str], headers: list[str]) -> l
     return lines
 
 
-def _snapshots(archive: store.Archive, name: str) -> tuple[store.Run, list[dict[str, Any]]]:
+def _snapshots(archive: store.Archive, name: str) -> tuple[store.Run, list[SettingsSnapshot]]:
     run = archive.run(name)   # ValueError naming the run and the runs there
     return run, run.settings_snapshots
 
 
-def _session_line(run: store.Run, snap: dict[str, Any]) -> str:
+def _session_line(run: store.Run, snap: SettingsSnapshot) -> str:
     n_settings = sum(len(e.get("settings", {})) for e in snap["instruments"].values())
     n_failed = sum("error" in i for e in snap["instruments"].values()
                    for i in e.get("settings", {}).values())
@@ -242,7 +284,7 @@ def _show_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sweep_lines(sw: dict[str, Any]) -> str:
+def _sweep_lines(sw: SweepSummary) -> str:
     """``sweep NAME: status, done/total variants ...`` then its inputs and outputs with units."""
     inputs = [f"{k} [{i['unit']}] {i['n_values']} value{'s' * (i['n_values'] != 1)}"
               + (f" {i['min']:g}..{i['max']:g}" if i["n_values"] > 1 else f" {i['min']:g}")

@@ -3,16 +3,20 @@
 :class:`RunEvent` (with :class:`RunStart`) is what the run engine emits, :class:`RunResult` how a
 run ended; :class:`RunAborted` (SIGTERM) and :class:`OperatorAborted` (a manual step that could
 not be done) stop a run as ``aborted``. The operator, the recorder, the bench and the engine
-import them from here; this module imports only the :class:`~labrig.runner.protocol.Point` type.
+import them from here; this module imports only the :class:`~labrig.runner.protocol.Point` type
+(and, for typing, the store's settings-snapshot shape).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from labrig.plotspec import PlotSpec
 from labrig.runner.protocol import Point
+
+if TYPE_CHECKING:  # pragma: no cover
+    from labrig.store.snapshot import SettingsSnapshot
 
 __all__ = ["RunEvent", "RunStart", "RunResult", "Observer", "RunAborted", "OperatorAborted",
            "Summary"]
@@ -71,7 +75,7 @@ class RunEvent:
     summary: Summary = field(default_factory=dict)
     error: str = ""
     #: a session's first point: the instruments' settings read back (labrig.runner.snapshot)
-    snapshot: dict[str, object] | None = None
+    snapshot: SettingsSnapshot | None = None
 
 
 #: a subscriber of the run engine: called with every event

@@ -1,6 +1,6 @@
 """What the run engine and its recorder need of an archive (:class:`labrig.store.Archive` is
 one): typing Protocols, so a point can be followed from ``measure`` to the archive without
-importing the store.
+importing the store's code (only, for typing, its settings-snapshot shape).
 
 Units are those of the columns (``columns``: name -> SI unit); times in s.
 """
@@ -15,6 +15,7 @@ import pandas as pd
 
 if TYPE_CHECKING:
     from labrig.plotspec import PlotSpec
+    from labrig.store.snapshot import SettingsSnapshot
 
 __all__ = ["RunArchive", "RunRecord", "StoredRun"]
 
@@ -47,7 +48,7 @@ class RunRecord(Protocol):
         """Store the run's wire log (``--wire-log``)."""
         ...
 
-    def add_settings_snapshot(self, snapshot: Mapping[str, object]) -> str:
+    def add_settings_snapshot(self, snapshot: SettingsSnapshot) -> str:
         """Store this session's settings snapshot; returns the attribute's name."""
         ...
 

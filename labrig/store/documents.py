@@ -19,24 +19,60 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Literal, Protocol, SupportsFloat, TypedDict
 
 from labrig.plotspec import PlotSpec, spec_for
 from labrig.store import layout
+from labrig.store.jsonattr import JSONScalar
 
 if TYPE_CHECKING:
     from event_model import ComposeDescriptorBundle
 
     from labrig.store.run import Run
+    from labrig.store.snapshot import SettingsSnapshot
 
 Callback = Callable[[str, dict[str, object]], object]
+
+class _EventStart(Protocol):
+    @property
+    def columns(self) -> Mapping[str, str]: ...
+
+    @property
+    def plot(self) -> PlotSpec | None: ...
+
+
+class EngineEvent(Protocol):
+    """What :class:`DocumentEmitter` reads of a run engine's event
+    (:class:`labrig.runner.events.RunEvent`; also its ``snapshot`` and ``utc_s`` if it has
+    them)."""
+
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def run(self) -> str: ...
+
+    @property
+    def protocol(self) -> str: ...
+
+    @property
+    def values(self) -> Mapping[str, float]: ...
+
+    @property
+    def status(self) -> str: ...
+
+    @property
+    def start(self) -> _EventStart | None: ...
+
 
 #: labrig run status -> event-model stop ``exit_status``
 EXIT_STATUS: dict[str, Literal["success", "abort", "fail"]] = {
     "complete": "success", "aborted": "abort", "failed": "fail", "incomplete": "fail"}
 
 
-def _number(x: Any) -> float | None:
+def _number(x: object) -> float | None:
+    if not isinstance(x, (SupportsFloat, str)):
+        return None
     try:
         v = float(x)
     except (TypeError, ValueError):
@@ -73,7 +109,7 @@ class _Composer:
     def start(self) -> tuple[str, dict[str, object]]:
         return "start", dict(self.bundle.start_doc)
 
-    def descriptor(self, configuration: Mapping[str, Any] | None = None
+    def descriptor(self, configuration: Mapping[str, InstrumentConfiguration] | None = None
                    ) -> tuple[str, dict[str, object]]:
         """The ``primary`` descriptor, with the instruments' ``configuration`` if given
         (:func:`configuration`); composed once, before the first event."""
@@ -86,7 +122,7 @@ class _Composer:
                                                    **extra)
         return "descriptor", dict(self.desc.descriptor_doc)
 
-    def event(self, values: Mapping[str, Any], t: float) -> tuple[str, dict[str, object]]:
+    def event(self, values: Mapping[str, object], t: float) -> tuple[str, dict[str, object]]:
         data = {c: _number(values.get(c)) for c in self.columns}
         data = {c: (math.nan if v is None else v) for c, v in data.items()}
         if self.desc is None:
@@ -105,7 +141,17 @@ class _Composer:
 _DTYPES = ((bool, "boolean"), (int, "integer"), (float, "number"), (str, "string"))
 
 
-def configuration(run: str, snapshot: Mapping[str, Any] | None) -> dict[str, object]:
+class InstrumentConfiguration(TypedDict):
+    """One instrument in a descriptor's ``configuration`` (event-model): setting key -> value,
+    -> read time (Unix s), -> data key (dtype, units, source)."""
+
+    data: dict[str, JSONScalar]
+    timestamps: dict[str, float]
+    data_keys: dict[str, dict[str, object]]
+
+
+def configuration(run: str, snapshot: SettingsSnapshot | None
+                  ) -> dict[str, InstrumentConfiguration]:
     """A settings snapshot as a descriptor's ``configuration``: per instrument ``data``,
     ``timestamps`` (when it was read) and ``data_keys`` (dtype, units, source); keys are the
     settings' names with ``[1].`` as ``1_`` (``ch1_frequency_hz``); a failed read is its error
@@ -116,10 +162,10 @@ def configuration(run: str, snapshot: Mapping[str, Any] | None) -> dict[str, obj
 
     taken = parse_iso(str(snapshot.get("taken_utc", "")))
     t = taken.timestamp() if taken is not None else time.time()
-    out: dict[str, object] = {}
+    out: dict[str, InstrumentConfiguration] = {}
     for inst, entry in (snapshot.get("instruments") or {}).items():
-        data: dict[str, object] = {}
-        keys: dict[str, object] = {}
+        data: dict[str, JSONScalar] = {}
+        keys: dict[str, dict[str, object]] = {}
         for name, item in entry.get("settings", {}).items():
             key = name.replace("].", "_").replace("[", "").replace(".", "_")
             value = item.get("value") if "error" not in item else f"error: {item['error']}"
@@ -132,7 +178,7 @@ def configuration(run: str, snapshot: Mapping[str, Any] | None) -> dict[str, obj
     return out
 
 
-def documents(run: Any, metadata: Mapping[str, object] | None = None
+def documents(run: Run, metadata: Mapping[str, object] | None = None
               ) -> Iterator[tuple[str, dict[str, object]]]:
     """The documents of an archived run (a :class:`labrig.store.Run`): start, descriptor, one
     event per point, and a stop unless the run is still ``incomplete``. The hints name the
@@ -152,7 +198,7 @@ def documents(run: Any, metadata: Mapping[str, object] | None = None
     for i, row in enumerate(df.to_dict("records")):
         t = float(stamps[i]) if stamps is not None and math.isfinite(stamps[i]) else last
         last = t
-        yield comp.event(row, t)
+        yield comp.event({str(k): v for k, v in row.items()}, t)
     if run.status != "incomplete":
         ended = run.ended
         yield comp.stop(run.status, run.traceback.strip().splitlines()[-1]
@@ -180,7 +226,7 @@ class DocumentEmitter:
         self.metadata = dict(metadata or {})
         self._comp: _Composer | None = None
 
-    def __call__(self, event: Any) -> None:
+    def __call__(self, event: EngineEvent) -> None:
         if event.kind == "started":
             start = event.start
             columns = dict(start.columns) if start is not None else {}

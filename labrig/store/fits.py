@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import TypeGuard
 
 import h5py
 import numpy as np
@@ -34,7 +34,11 @@ _STR = h5py.string_dtype("utf-8")
 Cell = str | bool | int | float | None
 
 
-def _is_table_group(v: object) -> bool:
+#: a table group of a fit result: table name -> rows (column -> cell)
+TableGroup = Mapping[str, Sequence[Mapping[str, object]]]
+
+
+def _is_table_group(v: object) -> TypeGuard[TableGroup]:
     return (isinstance(v, Mapping) and bool(v) and all(isinstance(k, str) for k in v)
             and all(isinstance(rows, list) and all(isinstance(r, Mapping) for r in rows)
                     for rows in v.values()))
@@ -52,7 +56,7 @@ def column_unit(column: str, kind_unit: str) -> str:
     return "1"
 
 
-def _write_table(group: h5py.Group, rows: list[Mapping[str, Any]]) -> None:
+def _write_table(group: h5py.Group, rows: Sequence[Mapping[str, object]]) -> None:
     columns: list[str] = []
     for r in rows:
         columns += [str(k) for k in r if str(k) not in columns]
@@ -66,7 +70,8 @@ def _write_table(group: h5py.Group, rows: list[Mapping[str, Any]]) -> None:
         if present and all(isinstance(v, (bool, np.bool_)) for v in present):
             data = np.array([bool(v) if v is not None else False for v in vals], dtype=bool)
         elif present and all(isinstance(v, (int, float, np.number)) for v in present):
-            data = np.array([float(v) if v is not None else math.nan for v in vals], dtype=float)
+            data = np.array([float(v) if isinstance(v, (int, float, np.number)) else math.nan
+                             for v in vals], dtype=float)
         else:
             data = np.array(["" if v is None else str(v) for v in vals], dtype=object)
             ds = group.create_dataset(c, data=data, dtype=_STR)
@@ -120,7 +125,7 @@ def check_fit_name(name: object) -> str:
     return name
 
 
-def write_fit(fits: h5py.Group, name: str, result: Mapping[str, Any], runs_used: list[str],
+def write_fit(fits: h5py.Group, name: str, result: Mapping[str, object], runs_used: list[str],
               model_version: str, *, known_runs: list[str], overwrite: bool = False,
               array_attrs: Mapping[str, Mapping[str, object]] | None = None) -> None:
     """Store ``result``: top-level numpy arrays become datasets, top-level table groups (name
@@ -176,7 +181,7 @@ def write_fit(fits: h5py.Group, name: str, result: Mapping[str, Any], runs_used:
 
 
 def _fill_fit(group: h5py.Group, attrs: Mapping[str, object], arrays: Mapping[str, np.ndarray],
-              tables: Mapping[str, Mapping[str, list[Mapping[str, Any]]]],
+              tables: Mapping[str, TableGroup],
               array_attrs: Mapping[str, Mapping[str, object]] | None) -> None:
     write_step(f"fit attributes {group.name}")
     group.attrs.update(attrs)
@@ -205,15 +210,16 @@ def read_fits(fits: h5py.Group) -> list[dict[str, object]]:
     return out
 
 
-def read_fit(fits: h5py.Group, name: str) -> dict[str, Any]:
+def read_fit(fits: h5py.Group, name: str) -> dict[str, object]:
     """The fit ``fits/<name>`` as a dict (:func:`read_fits`); damage at its path raises
     :class:`labrig.errors.ArchiveDamaged`."""
     with reading(fits, f"{fits.name}/{name}"):
         group = fits[name]
         a = group.attrs
-        result = from_json(a["result"]) or {}
-        if not isinstance(result, dict):
+        decoded = from_json(a["result"]) or {}
+        if not isinstance(decoded, dict):
             raise TypeError("attribute 'result' is not a JSON object")
+        result: dict[str, object] = dict(decoded)
         for k in json.loads(a["array_keys"]):
             result[k] = group[k][()]
         for k in json.loads(a.get("table_keys", "[]")):

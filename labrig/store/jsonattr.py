@@ -5,11 +5,21 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import PurePath
-from typing import Any
+from typing import TypeAlias
 
 import numpy as np
 
 from labrig.store.layout import MAX_TEXT_ATTR_BYTES
+
+__all__ = ["JSONScalar", "JSONValue", "JSONObject", "to_json", "from_json", "object_from_json",
+           "check_text"]
+
+#: a JSON leaf as :func:`json.loads` gives it
+JSONScalar: TypeAlias = "str | int | float | bool | None"
+#: any JSON value as :func:`json.loads` gives it
+JSONValue: TypeAlias = "JSONScalar | list[JSONValue] | dict[str, JSONValue]"
+#: a JSON object (a stored fit's result, a ``--json`` output)
+JSONObject: TypeAlias = "dict[str, JSONValue]"
 
 
 def _default(obj: object) -> object:
@@ -42,6 +52,19 @@ def check_text(text: str, field: str) -> None:
         raise ValueError(f"{field} is {n} bytes; at most {MAX_TEXT_ATTR_BYTES} bytes are allowed")
 
 
-def from_json(text: str) -> Any:
+def from_json(text: str) -> JSONValue:
     """Inverse of :func:`to_json` (``None`` for empty text)."""
-    return json.loads(text) if text else None
+    value: JSONValue = json.loads(text) if text else None
+    return value
+
+
+def object_from_json(text: str, field: str) -> dict[str, object]:
+    """The JSON object ``text`` holds (``{}`` for empty text or ``null``); ``ValueError`` naming
+    ``field`` for any other JSON value."""
+    value = from_json(text)
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValueError(f"{field} is {type(value).__name__} {value!r}, not a JSON object")
+    out: dict[str, object] = dict(value)
+    return out

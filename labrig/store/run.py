@@ -16,13 +16,14 @@ import pandas as pd
 from labrig.store import layout
 from labrig.store.checksum import Verdict, verify
 from labrig.store.damage import fail, guarded
-from labrig.store.jsonattr import from_json
+from labrig.store.jsonattr import from_json, object_from_json
 from labrig.store.provenance import parse_iso
 
 if TYPE_CHECKING:
     import xarray as xr
 
     from labrig.plotspec import PlotSpec
+    from labrig.store.snapshot import SettingsSnapshot
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ class Run:
     @property
     @guarded
     def parameters(self) -> dict[str, object]:
-        return from_json(self._attr("parameters")) or {}
+        return object_from_json(self._attr("parameters"), "parameters")
 
     @property
     @guarded
@@ -171,24 +172,26 @@ class Run:
     @property
     @guarded
     def identities(self) -> dict[str, object]:
-        return from_json(self._attr("identities")) or {}
+        return object_from_json(self._attr("identities"), "identities")
 
     @property
     @guarded
     def motor_truth(self) -> dict[str, object] | None:
         """The simulated motor's parameters (sim runs), ``None`` for bench runs."""
-        return from_json(self._attr("motor_truth"))
+        text = self._attr("motor_truth")
+        return object_from_json(text, "motor_truth") if from_json(text) is not None else None
 
     @property
     @guarded
     def source(self) -> dict[str, object] | None:
         """Provenance of an imported run (file name, SHA-256, mapping, units, conditions);
         ``None`` for measured runs."""
-        return from_json(self._attr("source", "null"))
+        text = self._attr("source", "null")
+        return object_from_json(text, "source") if from_json(text) is not None else None
 
     @property
     @guarded
-    def settings_snapshots(self) -> list[dict[str, object]]:
+    def settings_snapshots(self) -> list[SettingsSnapshot]:
         """The instruments' settings as read back, one snapshot per session of the run (the
         first: the session that created it; :mod:`labrig.store.snapshot`); ``[]`` for a run
         without (imported, recorded by an older labrig, or stopped before its first point)."""
@@ -197,7 +200,7 @@ class Run:
         return read(self._group, self._path)
 
     @property
-    def settings_snapshot(self) -> dict[str, object] | None:
+    def settings_snapshot(self) -> SettingsSnapshot | None:
         """The first of :attr:`settings_snapshots`, ``None`` if the run has none."""
         snaps = self.settings_snapshots
         return snaps[0] if snaps else None
@@ -218,14 +221,20 @@ class Run:
     @guarded
     def summary(self) -> dict[str, object]:
         """The protocol's derived results of a complete run (``{}`` if none)."""
-        return from_json(self._attr("summary", "{}")) or {}
+        return object_from_json(self._attr("summary", "{}"), "summary")
 
     @property
     @guarded
     def resumes(self) -> list[dict[str, object]]:
         """One entry (utc, n_points, previous_status, previous_traceback_tail, labrig_version,
         git_commit) per resume."""
-        return from_json(self._attr("resumes", "[]")) or []
+        value = from_json(self._attr("resumes", "[]"))
+        if value is None:
+            return []
+        if not isinstance(value, list) or not all(isinstance(r, dict) for r in value):
+            raise ValueError(f"resumes is {value!r}, not a JSON list of objects")
+        out: list[dict[str, object]] = [dict(r) for r in value if isinstance(r, dict)]
+        return out
 
     # --- points -------------------------------------------------------------------------
     @property

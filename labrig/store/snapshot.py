@@ -26,14 +26,56 @@ import hashlib
 import json
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import TypedDict, cast
 
 import h5py
 
 from labrig.store import layout
 from labrig.store.damage import READ_ERRORS, fail
 from labrig.store.faults import write_step
-from labrig.store.jsonattr import check_text
+from labrig.store.jsonattr import JSONScalar, check_text
+
+__all__ = ["SettingReading", "InstrumentSettings", "SettingsSnapshot", "seal", "unseal", "write",
+           "read", "attr_name", "attr_names", "value_text", "entries", "rows", "diff"]
+
+
+class SettingReading(TypedDict, total=False):
+    """One setting as read back: its ``value`` or, when the read failed, the ``error`` text;
+    always its ``unit``."""
+
+    value: JSONScalar
+    error: str
+    unit: str
+
+
+class InstrumentSettings(TypedDict, total=False):
+    """One instrument of a snapshot: where it sits on the bench and its settings by name
+    (``ch[1].frequency_hz``); ``error`` when they could not be read."""
+
+    section: str
+    model: str
+    instrument: str
+    identity: str
+    resource: str
+    settings: dict[str, SettingReading]
+    error: str
+
+
+class SettingsSnapshot(TypedDict, total=False):
+    """A session's settings snapshot (module docstring); times in s. ``format``, ``version``,
+    ``session`` and ``sha256`` are added when it is stored."""
+
+    format: str
+    version: int
+    session: int
+    point: int
+    taken_utc: str
+    bench_time_s: float | None
+    read_s: float
+    instruments: dict[str, InstrumentSettings]
+    error: str
+    sha256: str
+
 
 FORMAT = "labrig-settings-snapshot"
 VERSION = 1
@@ -61,7 +103,7 @@ def seal(snapshot: Mapping[str, object]) -> str:
     return text
 
 
-def unseal(text: str) -> dict[str, object]:
+def unseal(text: str) -> SettingsSnapshot:
     """The snapshot stored as ``text``; ``ValueError`` saying what is wrong (not JSON, checksum
     mismatch, not a snapshot's shape)."""
     try:
@@ -83,7 +125,7 @@ def unseal(text: str) -> dict[str, object]:
             if not isinstance(item, dict) or not isinstance(item.get("unit"), str) \
                     or ("value" in item) == ("error" in item):
                 raise ValueError(f"{name} {key}: not {{value, unit}} or {{error, unit}}")
-    return snap
+    return cast(SettingsSnapshot, snap)   # its shape checked above
 
 
 def attr_name(session: int) -> str:
@@ -102,18 +144,18 @@ def attr_names(group: h5py.Group) -> list[str]:
     return [k for _, k in sorted(names)]
 
 
-def write(group: h5py.Group, snapshot: Mapping[str, Any]) -> str:
+def write(group: h5py.Group, snapshot: SettingsSnapshot) -> str:
     """Store ``snapshot`` as the next session's attribute of the run ``group`` and flush;
     returns the attribute's name. A snapshot too long for an attribute is stored without its
     settings, saying so."""
     session = len(attr_names(group)) + 1
-    body = {"format": FORMAT, "version": VERSION, "session": session, **snapshot}
+    body: SettingsSnapshot = {**snapshot, "format": FORMAT, "version": VERSION,
+                              "session": session}
     try:
         text = seal(body)
     except ValueError as exc:
-        body["instruments"] = {n: {**{k: v for k, v in e.items() if k != "settings"},
-                                   "settings": {}}
-                               for n, e in dict(body.get("instruments") or {}).items()}
+        body["instruments"] = {n: {**e, "settings": {}}
+                               for n, e in (body.get("instruments") or {}).items()}
         body["error"] = f"settings not stored: {exc}"
         text = seal(body)
     name = attr_name(session)
@@ -123,7 +165,7 @@ def write(group: h5py.Group, snapshot: Mapping[str, Any]) -> str:
     return name
 
 
-def read(group: h5py.Group, path: str) -> list[dict[str, object]]:
+def read(group: h5py.Group, path: str) -> list[SettingsSnapshot]:
     """Every snapshot of the run ``group`` at HDF5 ``path`` (first: the session that created
     it); :class:`~labrig.errors.ArchiveDamaged` naming the attribute if one is damaged."""
     out = []
@@ -141,7 +183,7 @@ def read(group: h5py.Group, path: str) -> list[dict[str, object]]:
 
 # -- reading a snapshot: rows and differences ------------------------------------------------------
 
-def value_text(item: Mapping[str, object]) -> str:
+def value_text(item: SettingReading) -> str:
     """A setting's value as shown (``error: ...`` for a failed read)."""
     if "error" in item:
         return f"error: {item['error']}"
@@ -153,26 +195,29 @@ def value_text(item: Mapping[str, object]) -> str:
     return str(v)
 
 
-def entries(snapshot: Mapping[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
+def entries(snapshot: SettingsSnapshot) -> dict[tuple[str, str], SettingReading]:
     """(instrument, setting) -> ``{value|error, unit}``; the instrument's own fields as the
     settings ``(section)``, ``(model)``, ``(instrument)``, ``(identity)``, ``(resource)``."""
-    out: dict[tuple[str, str], dict[str, Any]] = {}
+    out: dict[tuple[str, str], SettingReading] = {}
     for name, entry in (snapshot.get("instruments") or {}).items():
+        fields: Mapping[str, object] = entry
         for f in INSTRUMENT_FIELDS:
-            if f in entry:
-                out[(name, f"({f})")] = {"value": entry[f], "unit": ""}
+            if f in fields:
+                v = fields[f]
+                shown = v if v is None or isinstance(v, (str, int, float)) else str(v)
+                out[(name, f"({f})")] = {"value": shown, "unit": ""}
         for key, item in entry.get("settings", {}).items():
-            out[(name, key)] = dict(item)
+            out[(name, key)] = item.copy()
     return out
 
 
-def rows(snapshot: Mapping[str, object]) -> list[dict[str, str]]:
+def rows(snapshot: SettingsSnapshot) -> list[dict[str, str]]:
     """The snapshot as table rows: instrument, setting, value, unit."""
     return [{"instrument": inst, "setting": key, "value": value_text(item),
              "unit": item.get("unit", "")} for (inst, key), item in entries(snapshot).items()]
 
 
-def _same(a: Mapping[str, object], b: Mapping[str, object]) -> bool:
+def _same(a: SettingReading, b: SettingReading) -> bool:
     if a.get("unit") != b.get("unit") or ("error" in a) != ("error" in b):
         return False
     if "error" in a:
@@ -183,7 +228,7 @@ def _same(a: Mapping[str, object], b: Mapping[str, object]) -> bool:
     return type(va) is type(vb) and bool(va == vb)
 
 
-def _shown(item: Mapping[str, object], other: Mapping[str, object]) -> str:
+def _shown(item: SettingReading, other: SettingReading) -> str:
     """``value_text``, exact (``repr``) when the rounded texts of two different floats agree."""
     text = value_text(item)
     v = item.get("value")
@@ -192,7 +237,7 @@ def _shown(item: Mapping[str, object], other: Mapping[str, object]) -> str:
     return text
 
 
-def diff(a: Mapping[str, object], b: Mapping[str, object]) -> list[dict[str, str]]:
+def diff(a: SettingsSnapshot, b: SettingsSnapshot) -> list[dict[str, str]]:
     """The settings of snapshots ``a`` and ``b`` that differ, then those only one has: rows
     of instrument, setting, ``a`` and ``b`` (the value shown, ``""`` where absent), unit and
     ``kind`` (``differs``, ``only a``, ``only b``)."""

@@ -19,11 +19,11 @@ import numpy as np
 
 from labrig.store.damage import reading
 from labrig.store.faults import write_step
-from labrig.store.jsonattr import check_text, from_json, to_json
+from labrig.store.jsonattr import JSONValue, check_text, from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
 
 __all__ = ["SWEEPS_GROUP", "SweepWriter", "create_sweep", "open_sweep_writer", "read_sweep",
-           "sweep_names", "sweep_summary", "SWEEP_STATUSES"]
+           "sweep_names", "sweep_summary", "SweepSummary", "InputSummary", "SWEEP_STATUSES"]
 
 SWEEPS_GROUP = "sweeps"
 INPUTS = "inputs"
@@ -242,7 +242,31 @@ def _read_sweep(g: h5py.Group, name: str) -> SweepData:
             "chunks": chunks, "attrs": attrs}
 
 
-def sweep_summary(h5: h5py.File, name: str) -> dict[str, object]:
+class InputSummary(TypedDict):
+    """One input of :func:`sweep_summary`: unit, number of distinct values, range."""
+
+    unit: str
+    n_values: int
+    min: float
+    max: float
+
+
+class SweepSummary(TypedDict):
+    """What :func:`sweep_summary` says of a sweep (``labrig show``; ``--json`` prints it)."""
+
+    sweep: str
+    status: str
+    variants_done: int
+    n_variants: int
+    chunks_done: int
+    n_chunks: int
+    sampling: JSONValue
+    inputs: dict[str, InputSummary]
+    outputs: dict[str, str]
+    created_utc: str
+
+
+def sweep_summary(h5: h5py.File, name: str) -> SweepSummary:
     """What ``labrig show`` lists of ``sweeps/<name>`` (no output data read): status, variants
     and chunks done of the total, sampling, each input's unit, number of distinct values and
     range, each output's unit, creation time."""
@@ -250,12 +274,12 @@ def sweep_summary(h5: h5py.File, name: str) -> dict[str, object]:
         return _sweep_summary(h5[SWEEPS_GROUP][name], name)
 
 
-def _sweep_summary(g: h5py.Group, name: str) -> dict[str, object]:
+def _sweep_summary(g: h5py.Group, name: str) -> SweepSummary:
     _require(g)
     n, chunk = int(g.attrs["n_variants"]), int(g.attrs["chunk"])
     done = np.flatnonzero(g[CHUNKS]["done"][...] == 1)
     variants_done = int(np.sum(np.minimum((done + 1) * chunk, n) - done * chunk))
-    inputs = {}
+    inputs: dict[str, InputSummary] = {}
     for k in json.loads(g.attrs["input_names"]):
         values = g[INPUTS][k][...]
         inputs[k] = {"unit": str(g[INPUTS][k].attrs["unit"]),
@@ -264,8 +288,9 @@ def _sweep_summary(g: h5py.Group, name: str) -> dict[str, object]:
                      "max": float(np.max(values)) if values.size else float("nan")}
     outputs = {k: str(g[OUTPUTS][k].attrs["unit"]) for k in json.loads(g.attrs["output_names"])}
     sampling = from_json(g.attrs["sampling"]) if "sampling" in g.attrs else ""
-    if sampling == "grid" and "grid_shape" in g.attrs:
-        sampling += " " + "x".join(str(int(d)) for d in from_json(g.attrs["grid_shape"]))
+    shape = from_json(g.attrs["grid_shape"]) if "grid_shape" in g.attrs else None
+    if isinstance(sampling, str) and sampling == "grid" and isinstance(shape, list):
+        sampling += " " + "x".join(str(int(d)) for d in shape if isinstance(d, (int, float)))
     return {"sweep": name, "status": str(g.attrs["status"]), "variants_done": variants_done,
             "n_variants": n, "chunks_done": int(done.size), "n_chunks": int(g.attrs["n_chunks"]),
             "sampling": sampling, "inputs": inputs, "outputs": outputs,

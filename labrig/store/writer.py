@@ -7,7 +7,7 @@ import math
 import time
 import zlib
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, SupportsFloat
 
 import h5py
 import numpy as np
@@ -17,8 +17,11 @@ from labrig.store import layout
 from labrig.store.checksum import has_checksum, rows_checksum
 from labrig.store.faults import write_step
 from labrig.store.h5append import RowAppender, TableAppender
-from labrig.store.jsonattr import check_text, from_json, to_json
+from labrig.store.jsonattr import JSONValue, check_text, from_json, to_json
 from labrig.store.provenance import LABRIG_VERSION, git_commit, utc_now_iso
+
+if TYPE_CHECKING:  # pragma: no cover
+    from labrig.store.snapshot import SettingsSnapshot
 
 
 def points_dtype(columns: list[str], with_traces: bool) -> np.dtype:
@@ -114,7 +117,7 @@ def create_run(runs: h5py.Group, name: str, protocol: str, parameters: Mapping[s
     group = runs.create_group(name)
     group.attrs.update(attrs)
     dtype = points_dtype(list(cols), chans is not None)
-    fill_values: list[Any] = [math.nan] * len(cols) + [math.nan, layout.UNWRITTEN]
+    fill_values: list[float | int] = [math.nan] * len(cols) + [math.nan, layout.UNWRITTEN]
     units = {**cols, layout.TIMESTAMP: "s", layout.TRACE_INDEX: ""}
     if chans is not None:
         fill_values += [math.nan, math.nan, 0]
@@ -197,7 +200,7 @@ class RunWriter:
         n_traces = int((tix[:n_points] >= 0).sum())
         for app in self._channels.values():
             app.truncate(n_traces)
-        resumes = from_json(self._group.attrs.get("resumes", "[]")) or []
+        resumes = _resumes(self._group)
         previous_tb = str(self._group.attrs.get("traceback", ""))
         resumes.append({"utc": utc_now_iso(), "n_points": n_points, "previous_status": status,
                         "previous_traceback_tail": previous_tb[-layout.RESUME_TRACEBACK_CHARS:],
@@ -265,9 +268,10 @@ class RunWriter:
         self._group.move(tmp_name, layout.POINTS)
         self._file.flush()
         del self._group[old_name]
-        resumes = from_json(self._group.attrs.get("resumes", "[]")) or []
-        if resumes:
-            resumes[-1]["added_columns"] = list(resumes[-1].get("added_columns", [])) + list(new)
+        resumes = _resumes(self._group)
+        if resumes and isinstance(last := resumes[-1], dict):
+            added = last.get("added_columns", [])
+            last["added_columns"] = [*(added if isinstance(added, list) else []), *new]
             self._group.attrs["resumes"] = to_json(resumes, "resumes")
         self._file.flush()
         self._column_order += list(new)
@@ -284,7 +288,7 @@ class RunWriter:
         if not self._file.id.valid:
             raise RuntimeError(f"the archive holding run {self.name} is closed")
 
-    def _scalar_row(self, values: Mapping[str, Any]) -> list[float]:
+    def _scalar_row(self, values: Mapping[str, object]) -> list[float]:
         if not isinstance(values, Mapping):
             raise ValueError(f"values must be a dict column -> number, got "
                              f"{type(values).__name__}")
@@ -294,7 +298,7 @@ class RunWriter:
             if i is None:
                 raise ValueError(f"unknown column {key!r}; allowed: "
                                  f"{', '.join(self._column_order) or '(none)'}")
-            if isinstance(v, (str, bytes)):
+            if isinstance(v, (str, bytes)) or not isinstance(v, SupportsFloat):
                 raise ValueError(f"value of column {key!r} must be a number, got {v!r}")
             try:
                 row[i] = float(v)
@@ -410,7 +414,7 @@ class RunWriter:
         self._group.attrs["summary"] = text
         self._file.flush()
 
-    def add_settings_snapshot(self, snapshot: Mapping[str, object]) -> str:
+    def add_settings_snapshot(self, snapshot: SettingsSnapshot) -> str:
         """Store this session's settings snapshot (:mod:`labrig.store.snapshot`) and flush;
         returns the attribute's name (``settings_snapshot``, then ``settings_snapshot.2``...)."""
         self._check_open()
@@ -473,9 +477,16 @@ class RunWriter:
         return f"RunWriter({self.name!r}, n_points={self.n_points})"
 
 
-def _finite(value: Any, field: str, allowed: str) -> float:
+def _resumes(group: h5py.Group) -> list[JSONValue]:
+    """The run's ``resumes`` attribute decoded (``[]`` if absent or not a list)."""
+    raw = group.attrs.get("resumes", "[]")
+    value = from_json(raw.decode("utf-8") if isinstance(raw, bytes) else str(raw))
+    return value if isinstance(value, list) else []
+
+
+def _finite(value: object, field: str, allowed: str) -> float:
     try:
-        if isinstance(value, (str, bytes)):
+        if isinstance(value, (str, bytes)) or not isinstance(value, SupportsFloat):
             raise TypeError
         x = float(value)
     except (TypeError, ValueError):
