@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import (Any, Callable, Generic, Iterator, Mapping, Protocol, SupportsFloat, SupportsIndex,
-                    TypeVar, overload)
+from typing import (Any, Callable, Generic, Iterator, Mapping, Protocol, SupportsFloat,
+                    SupportsIndex, TypeVar, overload)
 
 from labrig.transport import Transport, TransportError, TransportTimeout
 

@@ -22,7 +22,8 @@ from typing import Any, Mapping, TypedDict, cast
 from labrig.bench import registry
 from labrig.bench.registry import REQUIRED, BenchValue, Key, SectionValues
 
-__all__ = ["REQUIRED", "CORE_SCHEMA", "BenchSection", "OperatorSection", "BenchConfig", "default_bench_path", "load_bench",
+__all__ = ["REQUIRED", "CORE_SCHEMA", "BenchSection", "OperatorSection", "BenchConfig",
+           "default_bench_path", "load_bench",
            "parse_bench", "schema", "section_defaults"]
 
 NUMBER = (int, float)

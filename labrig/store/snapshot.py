@@ -149,8 +149,8 @@ def write(group: h5py.Group, snapshot: SettingsSnapshot) -> str:
     returns the attribute's name. A snapshot too long for an attribute is stored without its
     settings, saying so."""
     session = len(attr_names(group)) + 1
-    body: SettingsSnapshot = {**snapshot, "format": FORMAT, "version": VERSION,
-                              "session": session}
+    body: SettingsSnapshot = {"format": FORMAT, "version": VERSION, "session": session,
+                              **snapshot}
     try:
         text = seal(body)
     except ValueError as exc:

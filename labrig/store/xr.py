@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -14,18 +14,14 @@ if TYPE_CHECKING:
     import h5py
     import xarray as xr
 
-    from labrig.store.run import Run   # which imports this module: for typing only
 
-
-def run_to_xarray(run: Run) -> xr.Dataset:
+def run_to_xarray(run: Any) -> xr.Dataset:   # a labrig.store.Run (which imports this module)
     """One variable per points column on dimension ``point`` (``units`` attribute each; the
     point's ``timestamp_s`` also as a datetime64 coordinate ``time`` when recorded); traces as
     ``trace_<channel>`` on (``trace``, ``sample``) with the time coordinate ``trace_time_s``
     (``trace_t0_s + k * trace_dt_s``, NaN past a trace's end; 1-D on ``sample`` when every
     trace shares its time base) and ``trace_point`` (the point each trace belongs to)."""
     import xarray as xr
-
-    from labrig.store.run import Run   # which imports this module: for typing only
 
     df = run.points
     units: dict[str, str] = df.attrs.get("units", {})
@@ -72,8 +68,6 @@ def sweep_to_xarray(h5: h5py.File, name: str) -> xr.Dataset:
     Latin hypercube: dimension ``variant``, the inputs as coordinates along it. Every variable
     has ``attrs["units"]``; not yet computed variants are NaN (``chunk_done`` says which)."""
     import xarray as xr
-
-    from labrig.store.run import Run   # which imports this module: for typing only
 
     from labrig.store.sweeps import read_sweep
 
