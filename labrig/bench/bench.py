@@ -23,7 +23,7 @@ import functools
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Callable, cast
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from labrig.clock import Clock, RealClock, ServedClock, VirtualClock
 from labrig.transport import LoopbackTransport, Transport, default_name
 
 if TYPE_CHECKING:  # pragma: no cover
+    from labrig.bench.registry import WorldParts
     from labrig.emulator import Emulator
     from labrig.sim.world import SimWorld
 
@@ -81,14 +82,15 @@ class Bench:
     def spec(self, section: str) -> InstrumentSpec:
         return self.config.spec(section)
 
-    def role(self, role: str) -> Any:
-        """The part playing ``role`` (``"drive"``, ``"force_sensor"``...)."""
+    def role(self, role: str) -> object:
+        """The part playing ``role`` (``"drive"``, ``"force_sensor"``...); :func:`connect`
+        checked it provides the role's interface (``labrig.roles.ROLE_INTERFACES``)."""
         for section, part in self.parts.items():
             if self.spec(section).role == role:
                 return part
         raise LookupError(f"bench {self.config.source}: no section plays the role {role!r}")
 
-    def __getattr__(self, name: str) -> Any:
+    def __getattr__(self, name: str) -> object:
         parts = self.__dict__.get("parts")
         if parts is not None and name in parts:
             return parts[name]
@@ -96,19 +98,19 @@ class Bench:
 
     @property
     def drive(self) -> Drive:
-        return self.role(registry.PROTOCOL_ROLES["drive"])
+        return cast(Drive, self.role(registry.PROTOCOL_ROLES["drive"]))
 
     @property
     def encoder(self) -> Encoder:
-        return self.role(registry.PROTOCOL_ROLES["encoder"])
+        return cast(Encoder, self.role(registry.PROTOCOL_ROLES["encoder"]))
 
     @property
     def load_cell(self) -> ForceSensor:
-        return self.role(registry.PROTOCOL_ROLES["load_cell"])
+        return cast(ForceSensor, self.role(registry.PROTOCOL_ROLES["load_cell"]))
 
     @property
     def vibrometer(self) -> Vibrometer:
-        return self.role(registry.PROTOCOL_ROLES["vibrometer"])
+        return cast(Vibrometer, self.role(registry.PROTOCOL_ROLES["vibrometer"]))
 
     def for_protocols(self) -> BenchView:
         """What a protocol gets: the drive, encoder, load cell, vibrometer, operator and clock."""
@@ -197,8 +199,8 @@ def build_world(config: BenchConfig, clock: Clock) -> SimWorld:
     from labrig.physics import load_motor
     from labrig.sim.world import SimWorld
 
-    b = config["bench"]
-    parts: dict[str, Any] = {}
+    b = config.bench
+    parts: WorldParts = {}
     for section in config.models:
         contribute = config.spec(section).world
         if contribute is not None:
@@ -235,7 +237,7 @@ def operator_kind(config: BenchConfig, simulated: bool) -> str:
     cannot give it (a simulated person needs a simulated bench or a served one's control port)."""
     from labrig.bench.config import OPERATOR_KINDS
 
-    op = config["operator"]
+    op = config.operator
     kind, control = op["kind"], op["control"]
     where = f"bench file {config.source}: [operator]"
     hands = simulated or bool(control)
@@ -258,7 +260,7 @@ def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
     in-process, or the control port of a served bench (``[operator] control``, reached through
     ``served`` when given, else opened here; with ``--sim`` the in-process world replaces it, as
     it replaces every served instrument)."""
-    op = config["operator"]
+    op = config.operator
     kind = operator_kind(config, simulated)
     hands: Hands | None = world
     if not simulated and op["control"]:
@@ -266,7 +268,7 @@ def make_operator(config: BenchConfig, simulated: bool, clock: Clock,
             op["control"], op["control_timeout_s"], f"bench file {config.source}: [operator]")
     if kind == "terminal":
         return TerminalOperator(hands=hands)
-    rng = world.rng if world is not None else np.random.default_rng(config["bench"]["seed"])
+    rng = world.rng if world is not None else np.random.default_rng(config.bench["seed"])
     assert hands is not None   # operator_kind: a simulated person has the world or a control port
     return SimulatedOperator(hands, clock, rng, setting_error_n=op["setting_error_n"],
                              seconds_per_try=SECONDS_PER_TRY["sim" if clock.virtual else "served"])
@@ -280,8 +282,8 @@ def clock_kind(config: BenchConfig, simulated: bool) -> str:
 
     if simulated:
         return "virtual"
-    kind = config["bench"]["clock"]
-    if kind == "served" and not config["operator"]["control"]:
+    kind = config.bench["clock"]
+    if kind == "served" and not config.operator["control"]:
         raise ValueError(f"bench file {config.source}: [bench] clock = 'served' needs "
                          f"[operator] control, the control port of a world served by `labrig "
                          f"sim serve --clock served`; a real bench runs on clock = 'wall' "
@@ -295,7 +297,7 @@ def bench_clock(config: BenchConfig, hands: ServedHands | None) -> Clock:
     file's clock must be the one the world keeps (``CLOCK?``): ``ConnectionError`` naming
     ``[bench] clock`` otherwise (a wall-clock campaign on a world that waits for ``WAIT``
     would see a frozen motor; a served clock cannot move a world on the wall clock)."""
-    kind = config["bench"]["clock"]
+    kind = config.bench["clock"]
     if hands is not None:
         try:
             served = hands.clock_kind()
@@ -402,7 +404,7 @@ def connect(config: BenchConfig | str | Path | None = None, *, sim: bool | None 
             raise
     served: ServedHands | None = None
     try:
-        op = config["operator"]
+        op = config.operator
         if not simulated and op["control"]:
             served = served_hands(op["control"], op["control_timeout_s"],
                                   f"bench file {config.source}: [operator]")

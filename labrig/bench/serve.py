@@ -35,6 +35,7 @@ from labrig.transport.hislip import HislipServer
 
 if TYPE_CHECKING:  # pragma: no cover
     from labrig.bench.config import BenchConfig
+    from labrig.bench.registry import BenchValue
     from labrig.emulator import Emulator
     from labrig.clock import Clock
     from labrig.sim.world import SimWorld
@@ -685,7 +686,7 @@ def served_bench_text(config: BenchConfig, resources: Mapping[str, str],
         raise ValueError(f"clock = {clock!r} is not one of {list(CLOCK_KINDS)}")
     if clock == "served" and HANDS not in resources:
         raise ValueError(f"clock = 'served' needs the control port ({HANDS!r}) in resources")
-    replace: dict[tuple[str, str], object] = {("operator", "kind"): "terminal",
+    replace: dict[tuple[str, str], BenchValue] = {("operator", "kind"): "terminal",
                                               ("bench", "clock"): clock}
     comments: dict[tuple[str, str], str] = {}
     if HANDS in resources:
