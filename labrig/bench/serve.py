@@ -32,6 +32,7 @@ from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING, Union
 
 from labrig.transport.hislip import HislipServer
+from labrig.transport.server_thread import ServerThread
 
 if TYPE_CHECKING:  # pragma: no cover
     from labrig.bench.config import BenchConfig
@@ -58,67 +59,20 @@ def _check_reply_limit(max_reply_bytes: int) -> None:
 #: what the servers of one world hold around every emulator call (a threading lock)
 EmulatorLock = AbstractContextManager[object]
 
-class _EmulatorServer:
-    """Common part: the thread, the lock, polling and the outgoing byte queue."""
 
-    kind = "?"
+class _EmulatorServer(ServerThread):
+    """Common part of the raw-socket and pty servers: the outgoing byte queue (the thread, the
+    lock and the lifecycle are :class:`~labrig.transport.server_thread.ServerThread`'s)."""
 
     def __init__(self, emulator: Emulator, *, lock: EmulatorLock | None = None,
                  poll_interval_s: float = 0.01) -> None:
-        if not 0.0 < poll_interval_s <= 1.0:
-            raise ValueError(f"poll_interval_s = {poll_interval_s!r} is outside (0, 1] s")
-        self.emulator = emulator
-        self.lock = lock if lock is not None else threading.Lock()
-        self.poll_interval_s = float(poll_interval_s)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        super().__init__(emulator, lock=lock, poll_interval_s=poll_interval_s)
         self._out = bytearray()          # bytes taken from the emulator, not yet sent
-        self._wake_r, self._wake_w = os.pipe()  # wakes the thread at once on stop()
-        self._closed = False
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
-
-    # -- lifecycle -------------------------------------------------------------------------
-    def start(self) -> _EmulatorServer:
-        """Start the relay thread (idempotent); returns ``self``."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run_safely, daemon=True,
-                                            name=f"labrig-{self.kind}-{self.emulator.model}")
-            self._thread.start()
-        return self
-
-    def stop(self, timeout_s: float = 2.0) -> None:
-        """Stop the thread and release the port (idempotent)."""
-        if self._closed:
-            return
-        self._stop.set()
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
-        thread = self._thread
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout_s)
-            if thread.is_alive():  # pragma: no cover - never seen; leak rather than race
-                return
-        if not self._closed:
-            self._closed = True
-            self._close_resources()
 
     @property
     def resource(self) -> str:
         """Where clients reach this server (VISA resource or device path)."""
         raise NotImplementedError
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # -- emulator access (always under the lock) -------------------------------------------
     def _feed(self, data: bytes) -> None:
@@ -148,21 +102,6 @@ class _EmulatorServer:
         with self.lock:
             self.emulator.output.clear()
         self._out.clear()
-
-    # -- thread ----------------------------------------------------------------------------
-    def _run_safely(self) -> None:
-        try:
-            self._run()
-        except Exception:  # pragma: no cover - reported by threading's excepthook
-            if not self._stop.is_set():
-                raise
-
-    def _run(self) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _close_resources(self) -> None:
-        os.close(self._wake_r)
-        os.close(self._wake_w)
 
 
 class _Session:

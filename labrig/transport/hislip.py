@@ -44,15 +44,15 @@ port of the same emulator ignores them.
 from __future__ import annotations
 
 import logging
-import os
 import selectors
 import socket
 import struct
-import threading
 import time
 from collections import deque
 from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING
+
+from labrig.transport.server_thread import ServerThread
 
 if TYPE_CHECKING:  # pragma: no cover
     from labrig.emulator import Emulator
@@ -160,7 +160,7 @@ class _Session:
         self.lock_wait: tuple[float, str | None] | None = None  # (deadline, shared name|None)
 
 
-class HislipServer:
+class HislipServer(ServerThread):
     """HiSLIP server for one emulator (a LAN instrument's port 4880).
 
     ``HislipServer(emulator, host="127.0.0.1", port=0)``: port 0 picks a free port; ``.port``
@@ -183,17 +183,13 @@ class HislipServer:
             raise ValueError(f"port = {port!r} is outside [0, 65535]")
         if not 1 <= int(max_clients) <= 1024:
             raise ValueError(f"max_clients = {max_clients!r} is outside [1, 1024]")
-        if not 0.0 < poll_interval_s <= 1.0:
-            raise ValueError(f"poll_interval_s = {poll_interval_s!r} is outside (0, 1] s")
         if not 1 <= int(max_program_bytes) <= 1 << 31:
             raise ValueError(f"max_program_bytes = {max_program_bytes!r} is outside "
                              f"[1, 2**31] bytes")
         if not 1 <= int(max_reply_bytes) <= 1 << 34:
             raise ValueError(f"max_reply_bytes = {max_reply_bytes!r} is outside [1, 2**34] bytes")
-        self.emulator = emulator
-        self.lock = lock if lock is not None else threading.Lock()
+        super().__init__(emulator, lock=lock, poll_interval_s=poll_interval_s)
         self.host = host
-        self.poll_interval_s = float(poll_interval_s)
         self.max_clients = int(max_clients)
         self.max_program_bytes = int(max_program_bytes)
         self.max_reply_bytes = int(max_reply_bytes)
@@ -204,13 +200,11 @@ class HislipServer:
         try:
             self._listener = socket.create_server((host, int(port)), backlog=16)
         except OSError as exc:
+            ServerThread._close_resources(self)
             raise ValueError(f"host = {host!r}, port = {port!r}: cannot listen: "
                              f"{exc.strerror or exc}") from None
         self._listener.setblocking(False)
         self.port: int = self._listener.getsockname()[1]
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
         self._sel = selectors.DefaultSelector()
         self._conns: dict[socket.socket, _Conn] = {}
         self._sessions: dict[int, _Session] = {}
@@ -219,9 +213,6 @@ class HislipServer:
         self._exclusive_owner: _Session | None = None
         self._shared_name: str | None = None
         self._shared_holders: set[_Session] = set()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._closed = False
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -230,58 +221,19 @@ class HislipServer:
         return f"TCPIP0::{self.host}::{SUB_ADDRESS},{self.port}::INSTR"
 
     @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    @property
     def n_sessions(self) -> int:
         """Sessions open now."""
         return len(self._sessions)
 
-    def start(self) -> HislipServer:
-        """Start the server thread (idempotent); returns ``self``."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run_safely, daemon=True,
-                                            name=f"labrig-hislip-{self.emulator.model}")
-            self._thread.start()
-        return self
-
-    def stop(self, timeout_s: float = 2.0) -> None:
-        """Stop the thread, close every session and release the port (idempotent)."""
-        if self._closed:
-            return
-        self._stop.set()
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
-        thread = self._thread
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout_s)
-            if thread.is_alive():  # pragma: no cover - never seen; leak rather than race
-                return
-        self._closed = True
+    def _close_resources(self) -> None:
+        """Close every session, the selector, the listener and the wake pipe."""
         for conn in list(self._conns.values()):
             self._close_conn(conn)
         self._sel.close()
         self._listener.close()
-        os.close(self._wake_r)
-        os.close(self._wake_w)
-
-    def __enter__(self) -> HislipServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+        super()._close_resources()
 
     # -- the thread --------------------------------------------------------------------------
-    def _run_safely(self) -> None:
-        try:
-            self._run()
-        except Exception:  # pragma: no cover - reported by threading's excepthook
-            if not self._stop.is_set():
-                raise
-
     def _run(self) -> None:
         sel = self._sel
         sel.register(self._wake_r, selectors.EVENT_READ, None)
