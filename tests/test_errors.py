@@ -498,10 +498,19 @@ mu = { values = [0.25, 0.3, 0.35, 0.4] }
 """
 
 
+def test_a_process_the_suite_starts_is_stopped_by_ctrl_c():
+    """The signal tests send SIGINT as a terminal does. A shell without job control (``make
+    test &``, a CI runner's script) starts pytest with SIGINT ignored, which every process
+    started from it inherits: a ``labrig sweep`` then ran to the end (issue 18's lost Ctrl-C)
+    unless tests/conftest.py restores the handler. Python stopped by SIGINT dies of it."""
+    done = subprocess.run([sys.executable, "-c",
+                           "import os, signal; os.kill(os.getpid(), signal.SIGINT)"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == -signal.SIGINT, (done.returncode, done.stderr)
+    assert "KeyboardInterrupt" in done.stderr
+
+
 @pytest.mark.timeout(240)
-@pytest.mark.xfail(strict=False, reason="open (issue 18): in a fresh-clone run on an idle "
-                   "machine the Ctrl-C sent after the first chunk was lost and the sweep ran "
-                   "to the end with exit 0; it passes under load, cause not found yet")
 def test_ctrl_c_in_the_middle_of_a_sweep_exit_130_incomplete_no_traceback(tmp_path):
     """Ctrl-C at a terminal signals the whole process group (the Dask workers too): one line
     per outcome, no worker's KeyboardInterrupt traceback, the sweep left resumable."""
