@@ -26,10 +26,14 @@ typecheck: $(STAMP)
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation --no-compile --target $(TC) .
 	cd $(TC) && $(abspath $(BIN))/python -m mypy --config-file $(CURDIR)/pyproject.toml -p labrig
 
-# the Any count is asserted against its budget by tests/test_layers.py, and printed first
+# the Any count is asserted against its budget by tests/test_layers.py, and printed first.
+# The suite runs on TEST_WORKERS pytest-xdist processes (0: in this process), one test file at
+# a time each (--dist loadfile), so a module's fixtures (a campaign, a fit, a LocalCluster) are
+# built once; every port is picked free, every file is in the worker's own tmp_path.
+TEST_WORKERS ?= 2
 test: typecheck
 	$(BIN)/python tests/test_layers.py
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 demo: $(STAMP)
 	rm -rf data/runs/demo.h5 data/runs/demo-report
