@@ -35,7 +35,7 @@ from labrig import store
 from labrig.adaptive.cli import AdaptiveRunEngine, make_protocol
 from labrig.adaptive.estimator import LoopModel, Observations, Settings
 from labrig.adaptive.options import AdaptiveOptions
-from labrig.adaptive.protocols import AdaptivePreload
+from labrig.adaptive.protocols import adaptive_class
 from labrig.bench.bench import connect
 from labrig.bench.config import load_bench, section_defaults
 from labrig.physics.params import load_motor
@@ -53,16 +53,19 @@ TRUTHS = [
 PREFIXES = (6, 12, 18, 24)
 
 
-class TimedPreload(AdaptivePreload):
-    """The adaptive preload protocol with the wall time of each decision recorded."""
+AdaptivePreload = adaptive_class("preload")
+
+
+class TimedPreload(AdaptivePreload):  # type: ignore[misc, valid-type]
+    """The adaptive preload protocol with the CPU time of each decision recorded."""
 
     def next_point(self, index, done):
-        t = time.perf_counter()
+        t = time.process_time()
         try:
             return super().next_point(index, done)
         finally:
             if index >= self._opts().coarse_points:
-                self.__dict__.setdefault("_times", []).append(time.perf_counter() - t)
+                self.__dict__.setdefault("_times", []).append(time.process_time() - t)
 
 
 def bench_file(folder: Path, body: str) -> Path:
@@ -91,10 +94,12 @@ def fixed_grid(bench: Path, out: Path) -> tuple[list, float]:
     for n in PREFIXES:
         p = pts.iloc[:n]
         k = len(p)
-        s = Settings(p["preload_n"].to_numpy(), np.zeros(k), p["direction"].to_numpy(),
-                     np.full(k, 2500.0), np.full(k, 100.0), np.full(k, 50.0), np.full(k, 500))
+        target = p["preload_target_n"].to_numpy(float)
+        s = Settings(target, np.zeros(k), p["direction"].to_numpy(float), np.full(k, 2500.0),
+                     np.full(k, 100.0), np.full(k, 50.0), np.full(k, 500))
         obs = Observations(s, p["velocity_m_s"].to_numpy(), p["velocity_sigma_m_s"].to_numpy(),
-                           np.hypot(p["preload_sigma_n"].to_numpy(), rounding), np.zeros(k))
+                           np.hypot(p["preload_sigma_n"].to_numpy(), rounding), np.zeros(k),
+                           p["preload_n"].to_numpy(float) - target, np.zeros(k))
         est = model.fit(obs, None)
         changes = int(np.unique(p["preload_target_n"]).size)
         bench_s = changes * opts.preload_change_s + k * (0.05 + 0.2 + opts.overhead_s)

@@ -17,6 +17,7 @@ from labrig.plotspec import ModelCurves, PlotSpec
 from labrig.runner.protocol import (ImportSpec, Param, Point, PointTable, Protocol, ReportFigure,
                                     register_protocol)
 from labrig.protocols import _drive
+from labrig.protocols._adaptive import AdaptiveSpec
 from labrig.protocols._measure import encoder_velocity, mean_force
 
 if TYPE_CHECKING:
@@ -50,6 +51,10 @@ class Mechanical(Protocol):
     model_curves: ClassVar[ModelCurves | None] = ModelCurves(
         "thrust_velocity", tables="labrig.physics.summary:thrust_velocity_tables",
         draw="labrig.report.model_curves:draw_thrust_velocity")
+    adaptive: ClassVar[AdaptiveSpec | None] = AdaptiveSpec(
+        setting="load_n", target="load_target_n", allowed="loads_n",
+        change_cost="adaptive_load_change_s", max_points=12,
+        helps={"mu": "speed vs load at one preload"})
     params: ClassVar[tuple[Param, ...]] = (
         _drive.PRELOAD,
         Param("load_step_n", 0.05, "N", "load increment", 0.001, 10.0),
@@ -68,6 +73,10 @@ class Mechanical(Protocol):
 
     def planned_points(self) -> int:
         return int(self.load_max_n / self.load_step_n + 1e-9) + 1
+
+    def loads_n(self) -> np.ndarray:
+        """The loads the run may hang (N): ``0..load_max_n`` in ``load_step_n`` steps."""
+        return np.round(np.arange(self.planned_points()) * self.load_step_n, 12)
 
     def setup(self, bench: ProtocolBench) -> None:
         bench.drive.off()

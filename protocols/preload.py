@@ -17,6 +17,7 @@ from labrig.plotspec import ModelCurves, PlotSpec
 from labrig.runner.protocol import (ImportSpec, Param, Point, PointTable, Protocol, ReportFigure,
                                     register_protocol)
 from labrig.protocols import _drive
+from labrig.protocols._adaptive import AdaptiveSpec
 from labrig.protocols._measure import encoder_velocity, mean_force
 
 if TYPE_CHECKING:
@@ -49,6 +50,11 @@ class PreloadSpeed(Protocol):
     model_curves: ClassVar[ModelCurves | None] = ModelCurves(
         "speed_preload", tables="labrig.physics.summary:speed_preload_tables",
         draw="labrig.report.model_curves:draw_speed_preload")
+    adaptive: ClassVar[AdaptiveSpec | None] = AdaptiveSpec(
+        setting="preload_n", target="preload_target_n", allowed="preloads_n",
+        directions="directions", change_cost="adaptive_preload_change_s", max_points=24,
+        helps={"k3_n_per_m": "reaching below the contact-force amplitude (contact loss)",
+               "mu": "in full contact"})
     params: ClassVar[tuple[Param, ...]] = (
         Param("preload_start_n", 1.0, "N", "first preload", 0.1, 20.0),
         Param("preload_stop_n", 12.0, "N", "last preload", 0.1, 20.0),

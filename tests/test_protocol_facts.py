@@ -25,18 +25,6 @@ ALLOWED = {
     ("fit/advice.py", "preload"): "the quantity a residual range runs over; and, open in the "
                                   "fit's area, the advice naming the run to add",
     ("fit/advice.py", "mechanical"): "open in the fit's area: the advice naming the run to add",
-    # open (issue 21): the adaptive variants subclass two protocols by name; a per-protocol
-    # adaptive declaration (candidates, cost, model quantity) would remove these
-    ("adaptive/cli.py", "preload"): "the adaptive variants' names (open)",
-    ("adaptive/cli.py", "mechanical"): "the adaptive variants' names (open)",
-    ("adaptive/criterion.py", "preload"): "the run that would help a target (open)",
-    ("adaptive/criterion.py", "mechanical"): "the run that would help a target (open)",
-    ("adaptive/criterion.py", "amplitude_frequency"): "the run that would help a target (open)",
-    ("adaptive/protocols.py", "preload"): "the adaptive preload variant (open)",
-    ("adaptive/report.py", "preload"): "the adaptive runs' figure (open)",
-    ("adaptive/protocols.py", "mechanical"): "the adaptive mechanical variant (open)",
-    ("adaptive/protocols.py", "PreloadSpeed"): "the adaptive preload variant's base (open)",
-    ("adaptive/protocols.py", "Mechanical"): "the adaptive mechanical variant's base (open)",
 }
 #: protocol names that are also the name of a physical quantity (the preload F0), which the
 #: physics, the fit and the CLI use as variable and option names

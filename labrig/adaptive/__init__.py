@@ -2,8 +2,7 @@
 (docs/adaptive.md)."""
 
 from labrig.adaptive.options import AdaptiveOptions, parse_duration_s, parse_targets
-from labrig.adaptive.protocols import (ADAPTIVE_PROTOCOLS, AdaptiveMechanical, AdaptivePreload,
-                                       adaptive_class, is_adaptive)
+from labrig.adaptive.protocols import ADAPTIVE_PROTOCOLS, adaptive_class, is_adaptive
 
 __all__ = ["AdaptiveOptions", "parse_targets", "parse_duration_s", "ADAPTIVE_PROTOCOLS",
-           "AdaptivePreload", "AdaptiveMechanical", "adaptive_class", "is_adaptive"]
+           "adaptive_class", "is_adaptive"]

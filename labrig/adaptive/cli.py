@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from labrig.adaptive.options import format_targets, parse_duration_s, parse_targets
-from labrig.adaptive.protocols import ADAPTIVE_PROTOCOLS, adaptive_class, is_adaptive
+from labrig.adaptive.protocols import (ADAPTIVE_PROTOCOLS, adaptive_class, adaptive_spec,
+                                       is_adaptive)
 from labrig.runner.engine import (RunEngine, RunResult, last_interrupted_run, run_columns)
 from labrig.bench.resume import resume_run as plain_resume_run
 from labrig.runner.protocol import PointTable, Protocol, protocol_class
@@ -142,9 +143,10 @@ def print_sequence(path: str | os.PathLike[str], run: str) -> None:
         if not is_adaptive(stored.parameters) or not len(stored.points):
             return
         points, protocol = stored.points, stored.protocol
-    kind = "load" if protocol == "mechanical" else "preload"
+    spec = adaptive_spec(protocol_class(protocol))
+    key = str(spec.target) if spec is not None else ""
     print("points in the order chosen (sigma before each point; bench time after it):")
-    for line in sequence_lines(points, kind):
+    for line in sequence_lines(points, key):
         print(f"  {line}")
     out = Path(path)
     figure = draw_sigma_figure(points, out.with_name(f"{out.stem}-{run}-adaptive.png"),

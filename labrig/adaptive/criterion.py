@@ -9,7 +9,7 @@ targets ``T`` not yet reached:
 * D: ``gain = ln det C_TT - ln det C'_TT``;
 * A: ``gain = sum_t (C_tt - C'_tt) / g_t^2`` (``g_t`` the relative goal);
 
-and the criterion is ``gain / cost_s`` (:mod:`labrig.adaptive.costs`).
+and the criterion is ``gain / cost_s`` (:func:`labrig.adaptive.loop.bench_cost_s`).
 """
 
 from __future__ import annotations
@@ -18,22 +18,19 @@ import math
 
 import numpy as np
 
-__all__ = ["gains", "best_reachable_sigma", "HELPING_RUNS", "helping_runs"]
-
-#: the runs that add information on a parameter the candidates cannot reach: (protocol, why)
-HELPING_RUNS = {
-    "k3_n_per_m": (("amplitude_frequency", "the foot amplitude vs frequency separates k3 from "
-                    "the force amplitude"),
-                   ("preload", "reaching below the contact-force amplitude (contact loss)")),
-    "mu": (("mechanical", "speed vs load at one preload"),
-           ("preload", "in full contact")),
-}
-
+__all__ = ["gains", "best_reachable_sigma", "helping_runs"]
 
 def helping_runs(name: str, run_kind: str) -> str:
-    """The runs other than ``run_kind`` that would help on ``name``, as a phrase."""
-    runs = [f"{'an' if p[0] in 'aeiou' else 'a'} {p} run ({why})"
-            for p, why in HELPING_RUNS[name] if p != run_kind]
+    """The protocols other than ``run_kind`` whose adaptive declaration (``helps``) says they
+    inform ``name``, as a phrase."""
+    from labrig.protocols._adaptive import AdaptiveSpec
+    from labrig.runner.protocol import registered_protocols
+
+    runs = []
+    for p, cls in registered_protocols().items():
+        spec = getattr(cls, "adaptive", None)
+        if isinstance(spec, AdaptiveSpec) and name in spec.helps and p != run_kind:
+            runs.append(f"{'an' if p[0] in 'aeiou' else 'a'} {p} run ({spec.helps[name]})")
     return " or ".join(runs) if runs else "another kind of run"
 
 

@@ -29,6 +29,8 @@ DECISION_COLUMNS: dict[str, str] = {
     "sigma_rel_mu": "1",               # relative 1-sigma of mu before the point
     "estimate_k3_n_per_m": "N/m",      # the estimate the choice was made at
     "estimate_mu": "1",
+    "estimate_gamma": "1",
+    "estimate_force_gain_n_per_v": "N/V",
     "bench_time_model_s": "s",         # cumulative modelled bench time after the point
     "point_bench_time_s": "s",         # the point's own time on the bench clock
     "bench_time_s": "s",               # cumulative bench-clock time of the run's points
@@ -80,28 +82,17 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
     """The next point among ``candidates`` (``keys``: their manual setting for the cost), or
     why the run stops; while the estimate is on a bound of the fit's range, the candidate
     farthest from the ``measured_keys`` (exploration, ``adaptive_coarse = 2``).
-    ``x_warm``: the last recorded estimate (None: scan from the nominal);
+    ``x_warm``: the last recorded estimate, the fit's start (None: scan from the nominal);
     ``bench_time_s``: the bench-clock time the run's points took so far; ``run_kind``: the
     protocol, for the not-reachable message."""
     sp = np.full(len(candidates), float(np.median(obs.sigma_preload_n)))
     sl = np.full(len(candidates), float(np.median(obs.sigma_load_n)))
-    lin: tuple[np.ndarray, ...] | None = None
-    if x_warm is None:
-        est = model.fit(obs, None)
-    else:  # one step from the last estimate, the candidates in the same batched runs
-        est, lin = model.warm_step(obs, x_warm, candidates, sp, sl)
+    est = model.fit(obs, x_warm)
     names = list(model.NAMES)
-
-    def unmet_targets(e: Estimate) -> list[str]:
-        return [t for t, g in opts.targets.items() if e.sigma_rel[t] > g]
-
-    unmet = unmet_targets(est)
-    if x_warm is not None and (not unmet or n_done >= opts.max_points):
-        est = model.fit(obs, est.x)  # the run may end here: the converged estimate
-        unmet = unmet_targets(est)
+    unmet = [t for t, g in opts.targets.items() if est.sigma_rel[t] > g]
     sig = est.sigma_rel
     cols = {"sigma_rel_k3": sig["k3_n_per_m"], "sigma_rel_mu": sig["mu"],
-            "estimate_k3_n_per_m": est.values["k3_n_per_m"], "estimate_mu": est.values["mu"],
+            **{f"estimate_{n}": est.values[n] for n in names},
             "adaptive_coarse": 0.0}
     if not unmet:
         return Decision(None, f"targets reached after {n_done} points: {_sig_text(est)}",
@@ -110,10 +101,7 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
     notes: list[str] = []
     active = list(unmet)
     if not bound:  # what the candidates can reach, judged at an estimate the data locate
-        if lin is None:
-            _, jac, dvdf, dvdl, unsteady = model.linearise(est.x, candidates, sp, sl)
-        else:
-            jac, dvdf, dvdl, unsteady = lin
+        _, jac, dvdf, dvdl, unsteady = model.linearise(est.x, candidates)
         sv = float(np.median(np.maximum(obs.sigma_m_s, 2e-6)))
         sigma_c = np.sqrt(sv ** 2 + unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2)
         reach = best_reachable_sigma(est.information, jac, sigma_c, IDENTIFIABLE_POINTS)

@@ -1,10 +1,12 @@
-"""Adaptive variants of the preload and mechanical protocols (docs/adaptive.md).
+"""Adaptive variants of the protocols that declare one (``adaptive``, a
+:class:`labrig.protocols._adaptive.AdaptiveSpec` with a ``setting``; docs/adaptive.md).
 
-Each is its base protocol (same ``name``, steps, columns and fit role, so the fit, the report
-and ``labrig show`` read its runs as the base protocol's) with the ``adaptive_*`` parameters of
-:mod:`labrig.adaptive.options` and the decision columns of
+A variant is its base protocol (same ``name``, steps, columns and fit role, so the fit, the
+report and ``labrig show`` read its runs as the base protocol's) with the ``adaptive_*``
+parameters of :mod:`labrig.adaptive.options` and the decision columns of
 :data:`labrig.adaptive.loop.DECISION_COLUMNS`; ``next_point`` asks the loop
-(:func:`labrig.adaptive.loop.decide`) instead of walking the grid. They are not registered:
+(:func:`labrig.adaptive.loop.decide`) instead of walking the grid, among the values the
+declaration's ``allowed`` method gives. Variants are built from the registry, not registered:
 :func:`adaptive_class` finds them, and :class:`labrig.adaptive.cli.AdaptiveRunEngine` resumes
 their runs (a stored run with ``adaptive = true``).
 """
@@ -13,22 +15,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
 
-from labrig.adaptive.estimator import LoopModel, Observations, Settings
+from labrig.adaptive.estimator import NAMES, LoopModel, Observations, Settings
 from labrig.adaptive.loop import DECISION_COLUMNS, Decision, bench_cost_s, decide
 from labrig.adaptive.options import ADAPTIVE_PARAMS, AdaptiveOptions
 from labrig.bench.config import section_defaults
 from labrig.physics.params import load_motor
-from labrig.protocols.mechanical import Mechanical
-from labrig.protocols.preload import PreloadSpeed
-from labrig.runner.protocol import Param, Point, PointTable, Protocol
+from labrig.protocols._adaptive import AdaptiveSpec
+from labrig.runner.protocol import Param, Point, PointTable, Protocol, registered_protocols
 
-__all__ = ["AdaptivePreload", "AdaptiveMechanical", "adaptive_class", "is_adaptive",
-           "ADAPTIVE_PROTOCOLS"]
+__all__ = ["adaptive_class", "adaptive_spec", "is_adaptive", "ADAPTIVE_PROTOCOLS"]
+
+#: the model inputs a setting may be (N)
+_FORCES = ("preload_n", "load_n")
 
 
 def _spread(grid: np.ndarray, k: int) -> np.ndarray:
@@ -42,22 +45,27 @@ def _rounding_n() -> float:
     return float(section_defaults("load_cell")["resolution_n"]) / math.sqrt(12.0)
 
 
-class _Adaptive:
-    """What both adaptive protocols share: the options, the model, the decision record."""
+def adaptive_spec(cls: type[Protocol]) -> AdaptiveSpec | None:
+    """The protocol class's adaptive declaration (None: it has none)."""
+    spec = getattr(cls, "adaptive", None)
+    return spec if isinstance(spec, AdaptiveSpec) else None
 
-    values: dict[str, Any]
-    kind: ClassVar[str] = ""            # the manual setting: "preload" or "load"
-    base_name: ClassVar[str] = ""
+
+class _Adaptive(Protocol):
+    """The adaptive loop around a base protocol (the class after it in the MRO)."""
+
+    spec: ClassVar[AdaptiveSpec] = AdaptiveSpec()
 
     def _opts(self) -> AdaptiveOptions:
         return AdaptiveOptions.from_values(self.values)
 
-    def _check_adaptive(self) -> None:
+    def check(self) -> None:
+        super().check()
         opts = self._opts()  # ValueError naming --target
         try:
             load_motor(opts.motor)
         except (FileNotFoundError, ValueError) as exc:
-            raise ValueError(f"{self.base_name}: adaptive_motor = {opts.motor!r}: {exc}") from None
+            raise ValueError(f"{self.name}: adaptive_motor = {opts.motor!r}: {exc}") from None
 
     def _model(self) -> LoopModel:
         cached = self.__dict__.get("_loop_model")
@@ -66,36 +74,99 @@ class _Adaptive:
             settle = int(round(float(self.values["settle_s"])
                                * float(self.values["frequency_hz"])))
             cached = LoopModel(load_motor(opts.motor), steps_per_cycle=opts.steps_per_cycle,
-                               settle_cycles=settle)
+                               settle_cycles=settle, with_load=self.spec.setting == "load_n")
             self.__dict__["_loop_model"] = cached
         return cached
 
-    # the protocol-specific parts
+    # the setting, from the declaration --------------------------------------------------------
     def _grid(self) -> np.ndarray:
-        raise NotImplementedError
+        return np.asarray(getattr(self, str(self.spec.allowed))(), float)
 
-    def _candidates(self, done: PointTable) -> tuple[Settings, np.ndarray, list[dict]]:
-        raise NotImplementedError
+    def _directions(self) -> tuple[int, ...]:
+        return tuple(getattr(self, self.spec.directions)()) if self.spec.directions else (1,)
 
-    def _observations(self, done: PointTable) -> Observations:
-        raise NotImplementedError
+    def _sign(self) -> float:
+        return 1.0 if float(self.values.get("phase_deg", 90.0)) >= 0 else -1.0
+
+    def _step(self, value: float, direction: int) -> dict[str, Any]:
+        step: dict[str, Any] = {str(self.spec.setting): float(value)}
+        if self.spec.directions:
+            step["direction"] = direction
+        return step
 
     def _coarse_steps(self) -> list[dict[str, Any]]:
-        raise NotImplementedError
+        return [self._step(float(v), 1) for v in _spread(self._grid(), self._opts().coarse_points)]
 
     def _current_key(self, done: PointTable) -> float | None:
-        raise NotImplementedError
+        return float(done[str(self.spec.target)][-1]) if len(done) else None
+
+    def _drive(self, n: int) -> dict[str, np.ndarray]:
+        f = float(self.values["frequency_hz"])
+        return {"frequency_hz": np.full(n, f), "vpp_v": np.full(n, float(self.values["vpp_v"])),
+                "offset_v": np.full(n, float(self.values["offset_v"])),
+                "window_cycles": np.full(n, max(1, int(round(float(self.values["window_s"])
+                                                             * f))))}
+
+    def _settings(self, chosen: np.ndarray, direction: np.ndarray) -> Settings:
+        n = chosen.size
+        forces = {q: (chosen if q == self.spec.setting
+                      else np.full(n, float(self.values.get(q, 0.0)))) for q in _FORCES}
+        return Settings(preload_n=forces["preload_n"], load_n=forces["load_n"],
+                        direction=self._sign() * direction, **self._drive(n))
+
+    def _candidates(self, done: PointTable) -> tuple[Settings, np.ndarray, list[dict]]:
+        values = _spread(self._grid(), self._opts().candidates)
+        steps = [self._step(float(v), d) for v in values for d in self._directions()]
+        chosen = np.array([s[str(self.spec.setting)] for s in steps], float)
+        direction = np.array([float(s.get("direction", 1)) for s in steps])
+        return self._settings(chosen, direction), chosen.copy(), steps
+
+    def _observations(self, done: PointTable) -> Observations:
+        n = len(done)
+        direction = (np.array(done["direction"], float) if self.spec.directions
+                     else np.ones(n))
+        s = self._settings(np.array(done[str(self.spec.target)], float), direction)
+        offsets, sigmas = {}, {}
+        noise = float(section_defaults("load_cell")["noise_n"])
+        for q in _FORCES:
+            target = getattr(s, q)
+            measured = q in self.columns
+            offsets[q] = np.array(done[q], float) - target if measured else np.zeros(n)
+            sigma_col = q.replace("_n", "_sigma_n")
+            if sigma_col in self.columns:
+                sigmas[q] = np.hypot(np.nan_to_num(np.array(done[sigma_col], float)),
+                                     _rounding_n())
+            else:
+                sigmas[q] = np.full(n, math.hypot(noise, _rounding_n()) if measured else 0.0)
+        return Observations(s, np.array(done["velocity_m_s"]),
+                            np.array(done["velocity_sigma_m_s"]), sigmas["preload_n"],
+                            sigmas["load_n"], offsets["preload_n"], offsets["load_n"])
 
     def _change_s(self) -> float:
-        opts = self._opts()
-        return opts.preload_change_s if self.kind == "preload" else opts.load_change_s
+        return float(self.values[self.spec.change_cost])
 
     def _measure_s(self) -> float:
         return float(self.values["settle_s"]) + float(self.values["window_s"]) \
             + self._opts().overhead_s
 
+    # the protocol ------------------------------------------------------------------------------
     def planned_points(self) -> int:
         return self._opts().max_points
+
+    def _warm(self, done: PointTable) -> np.ndarray | None:
+        """The last recorded estimate, as coordinates (None: none, or on a bound: scan)."""
+        if not len(done):
+            return None
+        cols = [np.asarray(done[f"estimate_{n}"], float) for n in NAMES]
+        ok = np.flatnonzero(np.all(np.isfinite(np.vstack(cols)), axis=0))
+        if not ok.size:
+            return None
+        model = self._model()
+        warm = model.x_of({n: float(c[ok[-1]]) for n, c in zip(NAMES, cols)})
+        if np.any(np.isclose(warm, model.lo, atol=1e-6)) or \
+                np.any(np.isclose(warm, model.hi, atol=1e-6)):
+            return None  # an estimate on a bound: scan again
+        return warm
 
     def next_point(self, index: int, done: PointTable) -> dict[str, Any] | None:
         opts = self._opts()
@@ -105,37 +176,27 @@ class _Adaptive:
         bench_s = float(done["bench_time_s"][-1]) if len(done) else 0.0
         cost = math.nan
         if index < len(coarse):
-            cost = float(bench_cost_s(np.array([coarse[index][self.kind + "_n"]]), current,
-                                      self._measure_s(), self._change_s())[0])
+            cost = float(bench_cost_s(np.array([coarse[index][str(self.spec.setting)]]),
+                                      current, self._measure_s(), self._change_s())[0])
         # a coarse point the budget does not allow: the loop decides (and stops) instead
         if index < len(coarse) and (opts.budget_s is None or bench_s + cost <= opts.budget_s):
             step = dict(coarse[index])
-            step["_decision"] = {"adaptive_coarse": 1.0, "criterion_gain": math.nan,
-                                 "criterion_per_s": math.nan, "cost_model_s": cost,
-                                 "sigma_rel_k3": math.nan, "sigma_rel_mu": math.nan,
-                                 "estimate_k3_n_per_m": math.nan, "estimate_mu": math.nan,
-                                 "bench_time_model_s": modelled + cost,
-                                 "_bench_before_s": bench_s}
+            record = {c: math.nan for c in DECISION_COLUMNS}
+            record.update({"adaptive_coarse": 1.0, "cost_model_s": cost,
+                           "bench_time_model_s": modelled + cost, "_bench_before_s": bench_s})
+            for c in ("point_bench_time_s", "bench_time_s"):
+                record.pop(c)
+            step["_decision"] = record
             return step
         if not len(done):  # the budget does not allow the first point
             self.__dict__["_decision"] = Decision(
                 None, f"budget {opts.budget_s:g} s of bench time is less than the first "
                 f"point's modelled {cost:.3g} s", {}, None)
             return None
-        warm = None
-        if len(done):
-            k3, mu = done["estimate_k3_n_per_m"], done["estimate_mu"]
-            ok = np.flatnonzero(np.isfinite(k3) & np.isfinite(mu))
-            if ok.size:
-                model = self._model()
-                warm = model.x_of(float(k3[ok[-1]]), float(mu[ok[-1]]))
-                if np.any(np.isclose(warm, model.lo, atol=1e-6)) or \
-                        np.any(np.isclose(warm, model.hi, atol=1e-6)):
-                    warm = None  # an estimate on a bound: scan again
         cands, keys, steps = self._candidates(done)
-        d = decide(opts, self._model(), self._observations(done), warm, cands, keys, current,
-                   self._measure_s(), self._change_s(), len(done), bench_s, self.base_name,
-                   np.array(done[self.kind + "_target_n"]))
+        d = decide(opts, self._model(), self._observations(done), self._warm(done), cands, keys,
+                   current, self._measure_s(), self._change_s(), len(done), bench_s, self.name,
+                   np.array(done[str(self.spec.target)]))
         self.__dict__["_decision"] = d
         if d.choice is None:
             return None
@@ -144,14 +205,20 @@ class _Adaptive:
                              + d.columns["cost_model_s"], "_bench_before_s": bench_s}
         return step
 
-    def _with_record(self, point: Point, record: dict[str, float], t0: float, t1: float
-                     ) -> Point:
-        values = dict(point.values)
+    def measure(self, bench, step: Mapping[str, Any]) -> Point:
+        record = dict(step["_decision"])
+        t0 = bench.clock.now_s()
+        point = super().measure(bench, {k: v for k, v in step.items() if k != "_decision"})
         before = record.pop("_bench_before_s")
+        values = dict(point.values)
         values.update(record)
+        t1 = bench.clock.now_s()
         values["point_bench_time_s"] = t1 - t0
         values["bench_time_s"] = before + (t1 - t0)
         return dataclasses.replace(point, values=values)
+
+    def summarize(self, points) -> dict[str, Any]:
+        return {**super().summarize(points), **self.adaptive_summary()}
 
     def adaptive_summary(self) -> dict[str, Any]:
         """The stop reason and the final estimate (the loop's fit of every point)."""
@@ -162,146 +229,54 @@ class _Adaptive:
         if d.notes and d.notes[0] not in d.reason:
             out["adaptive_notes"] = "; ".join(d.notes)
         if d.estimate is not None:
-            s = d.estimate.sigma_rel
+            s = d.estimate.sigma_rel_all
             for n, v in d.estimate.values.items():
                 out[f"adaptive_{n}"] = float(v)
                 out[f"adaptive_sigma_{n}"] = float(s[n] * v)
         return out
 
 
-def _columns(base: dict[str, str]) -> dict[str, str]:
-    return {**base, **DECISION_COLUMNS}
+_VARIANTS: dict[type[Protocol], type[Protocol]] = {}
 
 
-def _params(base: tuple[Param, ...], max_points: int) -> tuple[Param, ...]:
-    extra = tuple(dataclasses.replace(p, default=max_points) if p.name == "adaptive_max_points"
-                  else p for p in ADAPTIVE_PARAMS)
-    return base + extra
+def _variant(base: type[Protocol], spec: AdaptiveSpec) -> type[Protocol]:
+    cls = _VARIANTS.get(base)
+    if cls is None:
+        params = tuple(dataclasses.replace(p, default=spec.max_points)
+                       if p.name == "adaptive_max_points" else p for p in ADAPTIVE_PARAMS)
+        cls = type(f"Adaptive{base.__name__}", (_Adaptive, base), {
+            "__doc__": f"{base.__name__} with each next {spec.setting} chosen by the adaptive "
+                       "loop (docs/adaptive.md).",
+            "spec": spec, "params": base.params + params,
+            "columns": {**base.columns, **DECISION_COLUMNS}, "__module__": __name__})
+        _VARIANTS[base] = cls
+    return cls
 
 
-class AdaptivePreload(_Adaptive, PreloadSpeed):
-    """No-load speed vs preload, each next preload and direction chosen by the loop among the
-    grid ``preload_start_n..preload_stop_n`` (step ``preload_step_n``) and the directions."""
+class _Variants(Mapping[str, type[Protocol]]):
+    """Live view: protocol name -> its adaptive variant, for every registered protocol whose
+    declaration has a ``setting``."""
 
-    kind: ClassVar[str] = "preload"
-    base_name: ClassVar[str] = "preload"
-    params: ClassVar[tuple[Param, ...]] = _params(PreloadSpeed.params, 24)
-    columns: ClassVar[dict[str, str]] = _columns(PreloadSpeed.columns)
+    def _all(self) -> dict[str, type[Protocol]]:
+        out = {}
+        for name, cls in registered_protocols().items():
+            spec = adaptive_spec(cls)
+            if spec is not None and spec.setting is not None:
+                out[name] = _variant(cls, spec)
+        return out
 
-    def check(self) -> None:
-        PreloadSpeed.check(self)
-        self._check_adaptive()
+    def __getitem__(self, name: str) -> type[Protocol]:
+        return self._all()[name]
 
-    def _grid(self) -> np.ndarray:
-        return self.preloads_n()
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._all())
 
-    def _coarse_steps(self) -> list[dict[str, Any]]:
-        return [{"preload_n": float(p), "direction": 1}
-                for p in _spread(self._grid(), self._opts().coarse_points)]
-
-    def _current_key(self, done: PointTable) -> float | None:
-        return float(done["preload_target_n"][-1]) if len(done) else None
-
-    def _candidates(self, done: PointTable) -> tuple[Settings, np.ndarray, list[dict]]:
-        pre = _spread(self._grid(), self._opts().candidates)
-        steps = [{"preload_n": float(p), "direction": d} for p in pre for d in self.directions()]
-        n = len(steps)
-        s = Settings(preload_n=np.array([x["preload_n"] for x in steps]), load_n=np.zeros(n),
-                     direction=np.array([float(x["direction"]) for x in steps]),
-                     **self._drive(n))
-        return s, s.preload_n.copy(), steps
-
-    def _drive(self, n: int) -> dict[str, np.ndarray]:
-        f = float(self.frequency_hz)
-        return {"frequency_hz": np.full(n, f), "vpp_v": np.full(n, float(self.vpp_v)),
-                "offset_v": np.full(n, float(self.offset_v)),
-                "window_cycles": np.full(n, max(1, int(round(self.window_s * f))))}
-
-    def _observations(self, done: PointTable) -> Observations:
-        n = len(done)
-        sign = 1.0 if self.phase_deg >= 0 else -1.0
-        s = Settings(preload_n=np.array(done["preload_n"]), load_n=np.zeros(n),
-                     direction=sign * np.array(done["direction"]), **self._drive(n))
-        return Observations(s, np.array(done["velocity_m_s"]),
-                            np.array(done["velocity_sigma_m_s"]),
-                            np.hypot(np.nan_to_num(done["preload_sigma_n"]), _rounding_n()),
-                            np.zeros(n))
-
-    def measure(self, bench, step: Mapping[str, Any]) -> Point:
-        record = dict(step["_decision"])
-        t0 = bench.clock.now_s()
-        point = PreloadSpeed.measure(self, bench, {k: v for k, v in step.items()
-                                                   if k != "_decision"})
-        return self._with_record(point, record, t0, bench.clock.now_s())
-
-    def summarize(self, points) -> dict[str, Any]:
-        return {**PreloadSpeed.summarize(self, points), **self.adaptive_summary()}
-
-
-class AdaptiveMechanical(_Adaptive, Mechanical):
-    """Speed vs load at one preload, each next load chosen by the loop among ``0..load_max_n``
-    (step ``load_step_n``)."""
-
-    kind: ClassVar[str] = "load"
-    base_name: ClassVar[str] = "mechanical"
-    params: ClassVar[tuple[Param, ...]] = _params(Mechanical.params, 12)
-    columns: ClassVar[dict[str, str]] = _columns(Mechanical.columns)
-
-    def check(self) -> None:
-        Mechanical.check(self)
-        self._check_adaptive()
-
-    def _grid(self) -> np.ndarray:
-        n = int(self.load_max_n / self.load_step_n + 1e-9) + 1
-        return np.round(np.arange(n) * self.load_step_n, 12)
-
-    def _coarse_steps(self) -> list[dict[str, Any]]:
-        return [{"load_n": float(x)} for x in _spread(self._grid(), self._opts().coarse_points)]
-
-    def _current_key(self, done: PointTable) -> float | None:
-        return float(done["load_target_n"][-1]) if len(done) else None
-
-    def _drive(self, n: int) -> dict[str, np.ndarray]:
-        f = float(self.frequency_hz)
-        return {"frequency_hz": np.full(n, f), "vpp_v": np.full(n, float(self.vpp_v)),
-                "offset_v": np.full(n, float(self.offset_v)),
-                "window_cycles": np.full(n, max(1, int(round(self.window_s * f))))}
-
-    def _candidates(self, done: PointTable) -> tuple[Settings, np.ndarray, list[dict]]:
-        loads = _spread(self._grid(), self._opts().candidates)
-        n = loads.size
-        pre = float(np.mean(done["preload_n"])) if len(done) else float(self.preload_n)
-        sign = 1.0 if self.phase_deg >= 0 else -1.0
-        s = Settings(preload_n=np.full(n, pre), load_n=loads.astype(float),
-                     direction=np.full(n, sign), **self._drive(n))
-        return s, loads.astype(float), [{"load_n": float(x)} for x in loads]
-
-    def _observations(self, done: PointTable) -> Observations:
-        n = len(done)
-        sign = 1.0 if self.phase_deg >= 0 else -1.0
-        s = Settings(preload_n=np.array(done["preload_n"]), load_n=np.array(done["load_n"]),
-                     direction=np.full(n, sign), **self._drive(n))
-        r = _rounding_n()
-        return Observations(s, np.array(done["velocity_m_s"]),
-                            np.array(done["velocity_sigma_m_s"]),
-                            np.full(n, math.hypot(float(section_defaults("load_cell")["noise_n"]),
-                                                  r)),
-                            np.hypot(np.nan_to_num(done["load_sigma_n"]), r))
-
-    def measure(self, bench, step: Mapping[str, Any]) -> Point:
-        record = dict(step["_decision"])
-        t0 = bench.clock.now_s()
-        point = Mechanical.measure(self, bench, {k: v for k, v in step.items()
-                                                 if k != "_decision"})
-        return self._with_record(point, record, t0, bench.clock.now_s())
-
-    def summarize(self, points) -> dict[str, Any]:
-        return {**Mechanical.summarize(self, points), **self.adaptive_summary()}
+    def __len__(self) -> int:
+        return len(self._all())
 
 
 #: base protocol name -> its adaptive class
-ADAPTIVE_PROTOCOLS: dict[str, type[Protocol]] = {"preload": AdaptivePreload,
-                                                  "mechanical": AdaptiveMechanical}
+ADAPTIVE_PROTOCOLS: Mapping[str, type[Protocol]] = _Variants()
 
 
 def adaptive_class(name: str) -> type[Protocol]:

@@ -18,12 +18,12 @@ def _pct(x: float) -> str:
     return "" if not math.isfinite(x) else f"{100 * x:.3g} %"
 
 
-def sequence_lines(points: pd.DataFrame, kind: str = "preload") -> list[str]:
-    """The points in the order chosen: setting, how it was chosen, the criterion per second,
-    sigma(k3)/k3 and sigma(mu)/mu when it was chosen, the bench time after it (clock and
-    model)."""
-    key = f"{kind}_target_n"
-    head = (f"{'#':>3} {kind + ' N':>10} {'dir':>4} {'how':<9} {'crit/s':>9} "
+def sequence_lines(points: pd.DataFrame, key: str) -> list[str]:
+    """The points in the order chosen: setting (the column ``key``, N), how it was chosen, the
+    criterion per second, sigma(k3)/k3 and sigma(mu)/mu when it was chosen, the bench time
+    after it (clock and model)."""
+    label = key.removesuffix("_target_n")
+    head = (f"{'#':>3} {label + ' N':>10} {'dir':>4} {'how':<9} {'crit/s':>9} "
             f"{'s(k3)/k3':>9} {'s(mu)/mu':>9} {'bench s':>8} {'model s':>8}")
     lines = [head]
     for i, r in enumerate(points.to_dict("records")):
