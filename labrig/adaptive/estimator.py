@@ -10,14 +10,15 @@ effective variance, ``sigma^2 = sigma_v^2 + u^2 + (dv/dF0 sigma_F)^2 + (dv/dF_L 
 ``x ~ N(0, PRIOR_SIGMA^2)`` keeps the information matrix regular before the data identify
 every coordinate.
 
-The model is linearised on a lattice of ``x`` (nodes :data:`LATTICE` apart): at a node, each
-distinct bench setting (the protocol's target preload, load, direction and drive) is simulated
-once per variant -- the node, each coordinate stepped, the preload stepped either side (and
-the load) -- in one batched run per drive, and kept; a point is the model of its setting
-corrected to its measured forces (to second order in the preload). A fit is a chain of
-linear solves, each at the node of the previous solution, until the solution stays in its
-node's cell: a decision re-simulates only when the estimate moves to a new node or a setting
-is new, and the result is a deterministic function of the data and the start.
+The model is linearised on lattices of ``x``: at a node (:data:`LATTICE` apart) each distinct
+bench setting (the protocol's target preload, load, direction and drive) is simulated at the
+node and with the preload stepped either side (and the load); at a coarse node
+(:data:`JACOBIAN_LATTICE` apart) with each coordinate stepped (the Jacobian, reused by the
+nodes around it); every run of a drive batched in one simulator call, and kept. A point is
+the model of its setting corrected to its measured forces (to second order in the preload).
+The fit is Levenberg-Marquardt on these linearisations: a decision simulates only where the
+estimate reaches a new node or a setting is new, and its result is a deterministic function
+of the data and the start (the resumed run repeats it).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from labrig.physics import simulate
 from labrig.physics.params import MotorParams
 
 __all__ = ["Settings", "Observations", "Estimate", "LoopModel", "PRIOR_SIGMA", "NAMES",
-           "TARGETS"]
+           "TARGETS", "repeats"]
 
 #: the estimated parameters (motor fields), in coordinate order; the first two are the targets
 NAMES = ("k3_n_per_m", "mu", "gamma", "force_gain_n_per_v")
@@ -42,8 +43,15 @@ TARGETS = NAMES[:2]
 PRIOR_SIGMA = 2.0
 #: forward-difference step of the coordinates (ln)
 FD_STEP = 0.03
-#: spacing of the linearisation nodes in each coordinate (ln)
+#: spacing of the linearisation nodes in each coordinate (ln): the model's value and force
+#: slopes at the fine lattice, its Jacobian in the coordinates at the coarse one (reused by
+#: the fine nodes around it)
 LATTICE = 0.1
+JACOBIAN_LATTICE = 0.2
+#: the window (cycles) a setting is first averaged over; the rest of its window is simulated
+#: only where the model is not steady over it (its halves differ by more than STEADY_REL)
+SHORT_WINDOW_CYCLES = 100
+STEADY_REL = 1e-4
 #: preload step either side (N) and load step (N) of the force slopes
 PRELOAD_STEP_N = 0.05
 LOAD_STEP_N = 0.05
@@ -52,8 +60,13 @@ VELOCITY_SIGMA_FLOOR_M_S = 2e-6
 #: accuracy factor of the loop model's time step (simulate.STEP_FACTOR is 0.3): 0.6 moves a
 #: full-contact speed by <= 0.1 % (0.6 % in contact loss) at a third of the cost
 STEP_FACTOR = 0.6
-#: linear solves (nodes visited) per fit at most
-MAX_NODES = 8
+#: accuracy factor of the Jacobian's (and the design's) runs: differences of runs at one step
+JACOBIAN_STEP_FACTOR = 1.0
+#: the nuisances are held at the nominal while the points number fewer than the estimated
+#: parameters plus this
+HOLD_NUISANCES_BELOW = 3
+#: Levenberg-Marquardt trials per fit at most
+MAX_STEPS = 12
 #: columns of a setting's linearisation row
 _V, _J, _DF, _D2F, _DL, _U = 0, slice(1, 1 + len(NAMES)), 5, 6, 7, 8
 _ROW = 9
@@ -177,13 +190,14 @@ class LoopModel:
     # simulation -------------------------------------------------------------------------------
     def velocities(self, settings: Settings, jobs: list[tuple[MotorParams, np.ndarray,
                                                                np.ndarray]],
-                   halves: bool = False) -> list[np.ndarray]:
+                   halves: bool = False, step_factor: float | None = None) -> list[np.ndarray]:
         """Model velocities (m/s) at ``settings`` for each job ``(motor, preload_n, load_n)``:
         every job of a drive in one batched run, the mover started at rest and driven
         ``settle_cycles`` (the protocol's ``settle_s``), then averaged over each point's window,
         as a point is measured. With ``halves``, after the jobs' velocities comes the first
         job's unsteadiness ``|v_first_half - v_second_half| / 2`` (m/s), the model's own
-        uncertainty (as the fit's, :mod:`labrig.fit.problem`)."""
+        uncertainty (as the fit's, :mod:`labrig.fit.problem`). ``step_factor``: the time
+        step's accuracy factor (None: the model's)."""
         s = settings
         keys = list(zip(s.frequency_hz, s.vpp_v, s.offset_v, s.direction, s.window_cycles))
         outs = [np.full(len(s), np.nan) for _ in range(len(jobs) + int(halves))]
@@ -195,89 +209,183 @@ class LoopModel:
             lo = np.maximum(np.concatenate([np.asarray(job[2], float)[rows] for job in jobs]),
                             0.0)
             drive = drive_for(key[0], key[1], key[2], int(key[3]))
-            period = 1.0 / drive.frequency_hz
-            half = max(1, int(key[4]) // 2)
-            kw = dict(preload_n=pre, load_n=lo, steps_per_cycle=self.steps_per_cycle,
-                      step_factor=self.step_factor)
-            state = simulate.initial_state_many(motors, drive, pre, lo, mover_velocity_m_s=0.0)
-            if self.settle_cycles:
-                state, _ = simulate.advance_many(motors, drive, state,
-                                                 self.settle_cycles * period, **kw)
-            xs = [state.mover_x_m.copy()]
-            for _ in range(2):
-                state, _ = simulate.advance_many(motors, drive, state, half * period, **kw)
-                xs.append(state.mover_x_m.copy())
+            v, d = self._window(motors, drive, pre, lo, int(key[4]), rows.size,
+                                self.step_factor if step_factor is None else step_factor)
             self.calls += 1
             self.trajectories += len(motors)
-            v = (xs[2] - xs[0]) / (2 * half * period)
             for k in range(len(jobs)):
                 outs[k][rows] = v[k * rows.size:(k + 1) * rows.size]
             if halves:
-                d = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (2 * half * period)
                 outs[-1][rows] = d[:rows.size]
         return outs
 
-    def table(self, node: tuple[int, ...], settings: Settings) -> np.ndarray:
-        """The linearisation at ``node`` of each setting, rows ``[v, dv/dx (one per
-        coordinate), dv/dF0, d2v/dF0^2, dv/dF_L, u]`` (m/s and per unit ln, N, N^2): the
-        settings not simulated at this node before in one batched run per drive."""
-        keys = settings.keys()
-        missing = sorted({k for k in keys if (node, k) not in self._rows})
-        if missing:
-            arr = np.array(missing, float)
-            s = Settings(*(arr[:, j] for j in range(6)), arr[:, 6].astype(int))
-            x = np.asarray(node, float) * LATTICE
+    def _window(self, motors: list[MotorParams], drive, pre: np.ndarray, lo: np.ndarray,
+                window: int, per_job: int, step_factor: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean velocity (m/s) over ``window`` cycles after ``settle_cycles`` from rest, and the
+        unsteadiness ``|v_first_half - v_second_half| / 2`` (m/s), of a batch of jobs of
+        ``per_job`` settings each: first over :data:`SHORT_WINDOW_CYCLES`, then the whole
+        window for the settings whose first job is not steady over it."""
+        period = 1.0 / drive.frequency_hz
+        kw = dict(steps_per_cycle=self.steps_per_cycle, step_factor=step_factor)
+        state = simulate.initial_state_many(motors, drive, pre, lo, mover_velocity_m_s=0.0)
+        if self.settle_cycles:
+            state, _ = simulate.advance_many(motors, drive, state, self.settle_cycles * period,
+                                             preload_n=pre, load_n=lo, **kw)
+        x0 = state.mover_x_m.copy()
+        half = max(1, window // 2)
+        short = max(1, min(window, SHORT_WINDOW_CYCLES) // 2)
+        if short >= half:
+            short = half
+        xs = [x0]
+        for _ in range(2):
+            state, _ = simulate.advance_many(motors, drive, state, short * period, preload_n=pre,
+                                             load_n=lo, **kw)
+            xs.append(state.mover_x_m.copy())
+        v = (xs[2] - xs[0]) / (2 * short * period)
+        d = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (2 * short * period)
+        if short == half:
+            return v, d
+        steady = d[:per_job] <= STEADY_REL * np.abs(v[:per_job])
+        idx = np.flatnonzero(~np.tile(steady, len(motors) // per_job))
+        if idx.size:
+            sub = simulate.SimState(state.t_s, *(a[idx] for a in (
+                state.y1, state.y2, state.v1, state.v2, state.tangential_force_n,
+                state.mover_x_m, state.mover_v_m_s)),
+                None if state.impact_steps_left is None else state.impact_steps_left[idx])
+            ms = [motors[i] for i in idx]
+            kw_sub = dict(preload_n=pre[idx], load_n=lo[idx], **kw)
+            sub, _ = simulate.advance_many(ms, drive, sub, (half - 2 * short) * period, **kw_sub)
+            mid = sub.mover_x_m.copy()
+            sub, _ = simulate.advance_many(ms, drive, sub, half * period, **kw_sub)
+            end = sub.mover_x_m
+            v[idx] = (end - x0[idx]) / (2 * half * period)
+            d[idx] = np.abs((end - mid) - (mid - x0[idx])) / (2 * half * period)
+        return v, d
+
+    def _simulate(self, s: Settings, x: np.ndarray, variants: str) -> list[np.ndarray]:
+        """``velocities`` of the jobs of ``variants``: ``"value"`` the motor at ``x``, the
+        preload stepped either side (and the load); ``"jacobian"`` the motor at ``x``, each
+        coordinate stepped, the preload stepped up (and the load)."""
+        pre, load = s.preload_n, s.load_n
+        if variants == "value":
             base = self.motor(x)
-            pre, load = s.preload_n, s.load_n
             down = np.minimum(PRELOAD_STEP_N, pre / 2)
-            jobs = [(base, pre, load), (base, pre + PRELOAD_STEP_N, load), (base, pre - down, load)]
-            for j in range(len(NAMES)):
-                xj = x.copy()
-                xj[j] += FD_STEP
-                jobs.append((self.motor(xj), pre, load))
+            jobs = [(base, pre, load), (base, pre + PRELOAD_STEP_N, load),
+                    (base, pre - down, load)]
             if self.with_load:
                 jobs.append((base, pre, load + LOAD_STEP_N))
-            out = self.velocities(s, jobs, halves=True)
+            return self.velocities(s, jobs, halves=True)
+        base = self.motor(x)
+        jobs = [(base, pre, load)]
+        for j in range(len(NAMES)):
+            xj = x.copy()
+            xj[j] += FD_STEP
+            jobs.append((self.motor(xj), pre, load))
+        jobs.append((base, pre + PRELOAD_STEP_N, load))
+        if self.with_load:
+            jobs.append((base, pre, load + LOAD_STEP_N))
+        return self.velocities(s, jobs, halves=True, step_factor=JACOBIAN_STEP_FACTOR)
+
+    def _missing(self, tag: tuple, keys: list[tuple]) -> Settings | None:
+        missing = sorted({k for k in keys if (tag, k) not in self._rows})
+        if not missing:
+            return None
+        arr = np.array(missing, float)
+        return Settings(*(arr[:, j] for j in range(6)), arr[:, 6].astype(int))
+
+    def table(self, node: tuple[int, ...], settings: Settings) -> np.ndarray:
+        """The linearisation at ``node`` of each setting, rows ``[v, dv/dx (one per
+        coordinate), dv/dF0, d2v/dF0^2, dv/dF_L, u]`` (m/s and per unit ln, N, N^2): ``v``,
+        the force slopes and ``u`` at the node, ``dv/dx`` at its coarse node
+        (:data:`JACOBIAN_LATTICE`); what was not simulated before in one batched run per
+        drive."""
+        keys = settings.keys()
+        x = np.asarray(node, float) * LATTICE
+        fine = ("value", node)
+        s = self._missing(fine, keys)
+        if s is not None:
+            out = self._simulate(s, x, "value")
             v, up, dn = out[0], out[1], out[2]
-            rows = np.zeros((len(s), _ROW))
-            rows[:, _V] = v
-            rows[:, _J] = np.column_stack([(out[3 + j] - v) / FD_STEP for j in range(len(NAMES))])
-            rows[:, _DF] = (up - dn) / (PRELOAD_STEP_N + down)
-            rows[:, _D2F] = 2 * ((up - v) / PRELOAD_STEP_N - (v - dn) / down) \
+            down = np.minimum(PRELOAD_STEP_N, s.preload_n / 2)
+            rows = np.zeros((len(s), 5))
+            rows[:, 0] = v
+            rows[:, 1] = (up - dn) / (PRELOAD_STEP_N + down)
+            rows[:, 2] = 2 * ((up - v) / PRELOAD_STEP_N - (v - dn) / down) \
                 / (PRELOAD_STEP_N + down)
-            rows[:, _DL] = (out[3 + len(NAMES)] - v) / LOAD_STEP_N if self.with_load else 0.0
-            rows[:, _U] = out[-1]
-            for k, r in zip(missing, rows):
-                self._rows[(node, k)] = r
-        return np.array([self._rows[(node, k)] for k in keys])
+            rows[:, 3] = (out[3] - v) / LOAD_STEP_N if self.with_load else 0.0
+            rows[:, 4] = out[-1]
+            for k, r in zip(s.keys(), rows):
+                self._rows[(fine, k)] = r
+        coarse = ("jacobian", self.coarse_node(node))
+        self._coarse_rows(coarse, keys)
+        t = np.zeros((len(keys), _ROW))
+        for i, k in enumerate(keys):
+            f = self._rows[(fine, k)]
+            t[i, _V] = f[0]
+            t[i, _J] = self._rows[(coarse, k)][_J]
+            t[i, _DF], t[i, _D2F], t[i, _DL], t[i, _U] = f[1:]
+        return t
+
+    @staticmethod
+    def coarse_node(node: tuple[int, ...]) -> tuple[int, ...]:
+        """The coarse node (multiples of :data:`JACOBIAN_LATTICE`) of a node."""
+        ratio = JACOBIAN_LATTICE / LATTICE
+        return tuple(int(round(v / ratio)) for v in node)
+
+    def _coarse_rows(self, tag: tuple, keys: list[tuple]) -> None:
+        s = self._missing(tag, keys)
+        if s is None:
+            return
+        x = np.asarray(tag[1], float) * JACOBIAN_LATTICE
+        out = self._simulate(s, x, "jacobian")
+        v = out[0]
+        rows = np.zeros((len(s), _ROW))
+        rows[:, _V] = v
+        rows[:, _J] = np.column_stack([(out[1 + j] - v) / FD_STEP for j in range(len(NAMES))])
+        rows[:, _DF] = (out[1 + len(NAMES)] - v) / PRELOAD_STEP_N
+        if self.with_load:
+            rows[:, _DL] = (out[2 + len(NAMES)] - v) / LOAD_STEP_N
+        rows[:, _U] = out[-1]
+        for k, r in zip(s.keys(), rows):
+            self._rows[(tag, k)] = r
 
     def linearise(self, x, settings: Settings) -> tuple[np.ndarray, ...]:
-        """``(v, J, dv/dF0, dv/dF_L, u)`` at the node of ``x`` for ``settings`` (model
-        velocities m/s, ``J = dv/dx`` per unit ln, slopes per N, unsteadiness m/s)."""
-        t = self.table(self.node(x), settings)
+        """``(v, J, dv/dF0, dv/dF_L, u)`` for ``settings`` at the coarse node of ``x`` (the
+        design's linearisation: model velocities m/s, ``J = dv/dx`` per unit ln, slopes per
+        N, unsteadiness m/s)."""
+        tag = ("jacobian", self.coarse_node(self.node(x)))
+        keys = settings.keys()
+        self._coarse_rows(tag, keys)
+        t = np.array([self._rows[(tag, k)] for k in keys])
         return t[:, _V], t[:, _J], t[:, _DF], t[:, _DL], t[:, _U]
 
     # the fit ----------------------------------------------------------------------------------
-    def _solve(self, obs: Observations, node: tuple[int, ...], x) -> tuple[np.ndarray, ...]:
-        """One linear solve at ``node`` from ``x``: ``(x_new, information, chi2)``."""
+    def _linear(self, obs: Observations, x, free: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The data's linearisation at the node of ``x``: ``(w, r, J, cost)`` with ``r`` the
+        residuals (m/s) at ``x`` itself, ``w`` their weights (1/(m/s)^2), ``J`` per unit ln and
+        ``cost`` chi-squared plus the prior's; ``free``: 1 for a free coordinate, 0 for one
+        held (its column of ``J`` is 0)."""
+        x = np.asarray(x, float)
+        node = self.node(x)
         t = self.table(node, obs.settings)
         xn = np.asarray(node, float) * LATTICE
         df, dl = obs.preload_offset_n, obs.load_offset_n
         slope = t[:, _DF] + t[:, _D2F] * df
-        m0 = t[:, _V] + t[:, _DF] * df + 0.5 * t[:, _D2F] * df ** 2 + t[:, _DL] * dl
-        var = (np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S) ** 2 + t[:, _U] ** 2
-               + (slope * obs.sigma_preload_n) ** 2 + (t[:, _DL] * obs.sigma_load_n) ** 2)
-        w, r, jac = _finite_rows(1.0 / var, obs.velocity_m_s - m0, t[:, _J])
-        prior = self.prior_information()
-        info = jac.T @ (w[:, None] * jac) + prior
-        d = np.linalg.solve(info, jac.T @ (w * r) - prior @ xn)
-        x = np.asarray(x, float)
-        step = np.clip(xn + d - x, -1.0, 1.0)  # at most a factor e per solve
-        x_new = np.clip(x + step, self.lo, self.hi)
-        res = r - jac @ (x_new - xn)
-        return x_new, info, float(np.sum(w * res * res))
+        m = (t[:, _V] + t[:, _J] @ (x - xn) + t[:, _DF] * df + 0.5 * t[:, _D2F] * df ** 2
+             + t[:, _DL] * dl)
+        # the model's unsteadiness and the force readings' share are the same for every point
+        # of one setting: k points there weigh as their mean (the shared part not averaged)
+        shared = t[:, _U] ** 2 + (slope * obs.sigma_preload_n) ** 2 \
+            + (t[:, _DL] * obs.sigma_load_n) ** 2
+        var = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S) ** 2 \
+            + repeats(obs.settings) * shared
+        w, r, jac = _finite_rows(1.0 / var, obs.velocity_m_s - m, t[:, _J])
+        jac = jac * free
+        cost = float(np.sum(w * r * r) + x @ self.prior_information() @ x)
+        return w, r, jac, cost
 
-    def scan_start(self, obs: Observations, n_k3: int = 5, n_mu: int = 4) -> np.ndarray:
+    def scan_start(self, obs: Observations, n_k3: int = 4, n_mu: int = 3) -> np.ndarray:
         """The best grid point (by a chi-squared with a 5 % floor on the errors) of k3 and mu
         over the fit's physical bounds, the nominal included, the nuisances at the nominal:
         the first fit's start."""
@@ -298,25 +406,71 @@ class LoopModel:
                 for v, x in zip(outs, grid)]
         return np.array(grid[int(np.argmin(cost))])
 
+    def _levenberg_marquardt(self, obs: Observations, x, free: np.ndarray
+                             ) -> tuple[np.ndarray, ...]:
+        """Levenberg-Marquardt over the ``free`` coordinates from ``x``: ``(x, w, r, J,
+        free)`` at the end."""
+        prior = self.prior_information()
+        w, r, jac, cost = self._linear(obs, x, free)
+        lam = 1e-3
+        for _ in range(MAX_STEPS):
+            info = jac.T @ (w[:, None] * jac) + prior
+            grad = jac.T @ (w * r) - prior @ x * free
+            step = np.linalg.solve(info + lam * np.diag(np.diag(info)), grad)
+            x_new = np.clip(x + np.clip(step, -1.0, 1.0), self.lo, self.hi)
+            trial = self._linear(obs, x_new, free)
+            if trial[3] <= cost:
+                moved = float(np.max(np.abs(x_new - x)))
+                x, (w, r, jac, cost) = x_new, trial
+                lam = max(lam / 4.0, 1e-6)
+                if moved < LATTICE / 10:
+                    break
+            else:
+                lam *= 8.0
+                if lam > 1e6:
+                    break
+        return x, w, r, jac, free
+
     def fit(self, obs: Observations, x0=None) -> Estimate:
-        """Linear solves from ``x0`` (None: :meth:`scan_start`), each at the node of the last
-        solution, until a solution stays in its node's cell (at most :data:`MAX_NODES`); the
-        covariance scaled by the reduced chi-squared when above 1."""
+        """Levenberg-Marquardt from ``x0`` (None: :meth:`scan_start`; with fewer than
+        ``len(NAMES) + HOLD_NUISANCES_BELOW`` points the nuisances held at the nominal, their
+        covariance the prior's) on the lattice's
+        linearisations: a step is kept when the cost at its own node falls; ends when a kept
+        step is below a tenth of the lattice spacing (at most :data:`MAX_STEPS` trials). The
+        covariance is the data's at the end, scaled by the reduced chi-squared when above
+        1."""
+        free = np.ones(len(NAMES))
+        held = len(obs.settings) < len(NAMES) + HOLD_NUISANCES_BELOW
+        if x0 is None or held:
+            # the scan's start, or too few points to say anything on the nuisances: k3 and mu
+            # first, the nuisances at the nominal
+            free[len(TARGETS):] = 0.0
         x = self.scan_start(obs) if x0 is None else np.clip(np.asarray(x0, float), self.lo,
                                                                self.hi)
-        for _ in range(MAX_NODES):
-            node = self.node(x)
-            x, info, chi2 = self._solve(obs, node, x)
-            if self.node(x) == node:
-                break
+        if held:
+            x[len(TARGETS):] = 0.0
+        x, w, r, jac, free = self._levenberg_marquardt(obs, x, free)
+        if x0 is None and not held:
+            x, w, r, jac, free = self._levenberg_marquardt(obs, x, np.ones(len(NAMES)))
         n = len(obs.settings)
+        info = jac.T @ (w[:, None] * jac) + self.prior_information()
+        chi2 = float(np.sum(w * r * r))
         cov = np.linalg.inv(info)
-        dof = n - len(NAMES)
+        dof = n - int(free.sum())
         red = chi2 / dof if dof > 0 else 1.0
         if red > 1.0:
             cov = cov * red
         return Estimate(x=x, values=self.values(x), covariance=cov,
                         information=np.linalg.inv(cov), chi2=chi2, n=n)
+
+
+def repeats(settings: Settings, among: Settings | None = None) -> np.ndarray:
+    """Per setting of ``settings``, the points at the same setting in ``among`` (default
+    ``settings`` itself, the point counted)."""
+    counts: dict[tuple, int] = {}
+    for k in (settings if among is None else among).keys():
+        counts[k] = counts.get(k, 0) + 1
+    return np.array([counts.get(k, 0) for k in settings.keys()], float)
 
 
 def _finite_rows(w: np.ndarray, r: np.ndarray, jac: np.ndarray

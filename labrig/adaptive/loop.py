@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labrig.adaptive.criterion import best_reachable_sigma, gains, helping_runs
-from labrig.adaptive.estimator import Estimate, LoopModel, Observations, Settings
+from labrig.adaptive.estimator import Estimate, LoopModel, Observations, Settings, repeats
 from labrig.adaptive.options import AdaptiveOptions
 
 __all__ = ["Decision", "decide", "bench_cost_s", "DECISION_COLUMNS"]
@@ -39,6 +39,8 @@ DECISION_COLUMNS: dict[str, str] = {
 _SHORT = {"k3_n_per_m": "k3", "mu": "mu"}
 #: a target the candidates cannot reach with this many more points is not identifiable here
 IDENTIFIABLE_POINTS = 100
+#: degrees of freedom of the fit before a target is judged (reached or not reachable)
+MIN_DEGREES_OF_FREEDOM = 3
 
 
 def bench_cost_s(keys: np.ndarray, current: float | None, measure_s: float,
@@ -75,6 +77,20 @@ def at_bound(model: LoopModel, est: Estimate) -> bool:
                 or np.any(np.isclose(est.x, model.hi, atol=1e-6)))
 
 
+def _sigma_with(info: np.ndarray, jac: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per coordinate, the 1-sigma (ln) with every candidate's Jacobian row added at its
+    information ``weight`` (1/(m/s)^2)."""
+    ok = np.all(np.isfinite(jac), axis=1) & np.isfinite(weights)
+    f = info + (jac[ok].T * weights[ok]) @ jac[ok]
+    return np.sqrt(np.diag(np.linalg.inv(f)))
+
+
+def min_points(model: LoopModel) -> int:
+    """Points before the loop judges a target reached or not reachable: the estimated
+    parameters plus :data:`MIN_DEGREES_OF_FREEDOM`."""
+    return len(model.NAMES) + MIN_DEGREES_OF_FREEDOM
+
+
 def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
            candidates: Settings, keys: np.ndarray, current_key: float | None,
            measure_s: float, change_s: float, n_done: int, bench_time_s: float,
@@ -94,23 +110,44 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
     cols = {"sigma_rel_k3": sig["k3_n_per_m"], "sigma_rel_mu": sig["mu"],
             **{f"estimate_{n}": est.values[n] for n in names},
             "adaptive_coarse": 0.0}
-    if not unmet:
+    # too few points for the covariance to say anything (the reduced chi-squared needs a few
+    # degrees of freedom): go on with every target
+    few = n_done < min_points(model)
+    if not unmet and not few:
         return Decision(None, f"targets reached after {n_done} points: {_sig_text(est)}",
                         cols, est)
     bound = at_bound(model, est)
     notes: list[str] = []
-    active = list(unmet)
+    active = list(unmet) if unmet else list(opts.targets)
     if not bound:  # what the candidates can reach, judged at an estimate the data locate
         _, jac, dvdf, dvdl, unsteady = model.linearise(est.x, candidates)
-        sv = float(np.median(np.maximum(obs.sigma_m_s, 2e-6)))
-        sigma_c = np.sqrt(sv ** 2 + unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2)
-        reach = best_reachable_sigma(est.information, jac, sigma_c, IDENTIFIABLE_POINTS)
+        sv2 = float(np.median(np.maximum(obs.sigma_m_s, 2e-6))) ** 2
+        shared = unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2
+        # k points at a candidate's setting already: the next adds the information of the
+        # mean of k + 1 over that of k (the shared part is not averaged)
+        k = repeats(candidates, obs.settings)
+        def added(m: np.ndarray) -> np.ndarray:
+            """Information weight (1/(m/s)^2) of m more points at each candidate."""
+            before = np.where(k > 0, 1.0 / (sv2 / np.maximum(k, 1) + shared), 0.0)
+            return np.maximum(1.0 / (sv2 / (k + m) + shared) - before, 1e-300)
+
+        sigma_c = 1.0 / np.sqrt(added(np.ones(len(k))))
+        # what more points could reach: all at the best single candidate, or spread evenly
+        spread = np.full(len(k), max(1.0, IDENTIFIABLE_POINTS / max(len(k), 1)))
+        reach = np.minimum(
+            best_reachable_sigma(est.information, jac,
+                                 1.0 / np.sqrt(added(np.full(len(k), IDENTIFIABLE_POINTS))
+                                               / IDENTIFIABLE_POINTS), IDENTIFIABLE_POINTS),
+            _sigma_with(est.information, jac, added(spread)))
         notes = [f"target {_SHORT[t]} = {100 * opts.targets[t]:g} % is not reachable from "
                  f"{run_kind} points: the candidates add ~no information on it (at best "
                  f"{100 * reach[names.index(t)]:.3g} % with {IDENTIFIABLE_POINTS} more "
                  f"points); {helping_runs(t, run_kind)} would help"
                  for t in unmet if reach[names.index(t)] > opts.targets[t]]
-        active = [t for t in unmet if reach[names.index(t)] <= opts.targets[t]]
+        if few:
+            notes = []
+        else:
+            active = [t for t in unmet if reach[names.index(t)] <= opts.targets[t]]
     if n_done >= opts.max_points:
         return Decision(None, f"max points ({opts.max_points}) reached: {_sig_text(est)}",
                         cols, est, notes)

@@ -86,7 +86,7 @@ ADAPTIVE_PARAMS: tuple[Param, ...] = (
           "A: trace gain scaled by the goals", choices=("D", "A")),
     Param("adaptive_motor", "paper", "", "nominal motor (preset or TOML) the loop's fit starts "
           "from and holds the other parameters at", kind=str, allowed="preset name or path"),
-    Param("adaptive_candidates", 8, "", "candidate settings over the allowed range", 2, 200,
+    Param("adaptive_candidates", 12, "", "candidate settings over the allowed range", 2, 200,
           kind=int),
     Param("adaptive_preload_change_s", 60.0, "s", "bench-time model: the operator's preload "
           "change and load-cell settling", 0.0, 1e5),
