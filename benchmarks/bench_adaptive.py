@@ -34,13 +34,12 @@ import numpy as np
 from labrig import store
 from labrig.adaptive.cli import AdaptiveRunEngine, make_protocol
 from labrig.adaptive.estimator import LoopModel, Observations, Settings
-from labrig.adaptive.options import AdaptiveOptions
+from labrig.adaptive.options import AdaptiveOptions, parse_targets
 from labrig.adaptive.protocols import adaptive_class
 from labrig.bench.bench import connect
 from labrig.bench.config import load_bench, section_defaults
 from labrig.physics.params import load_motor
 
-TARGETS = {"k3_n_per_m": 0.03, "mu": 0.03}
 #: (name, motor TOML body) over the box k3 3e8-5e9 N/m, mu 0.1-0.6, and the bench preset
 TRUTHS = [
     ("bench", 'base = "bench"\n'),
@@ -50,7 +49,7 @@ TRUTHS = [
     ("k3=1.5e9 mu=0.1", 'base = "paper"\nk3_n_per_m = 1.5e9\nmu = 0.1\n'),
     ("k3=5e9 mu=0.6", 'base = "paper"\nk3_n_per_m = 5.0e9\nmu = 0.6\n'),
 ]
-PREFIXES = (6, 12, 18, 24)
+PREFIXES = tuple(range(6, 25, 2))
 
 
 AdaptivePreload = adaptive_class("preload")
@@ -76,7 +75,7 @@ def bench_file(folder: Path, body: str) -> Path:
     return path
 
 
-def fixed_grid(bench: Path, out: Path) -> tuple[list, float]:
+def fixed_grid(bench: Path, out: Path) -> list:
     """Today's 24-point grid; per prefix: (n, modelled bench s, estimate)."""
     from labrig.runner.engine import RunEngine
     from labrig.protocols.preload import PreloadSpeed
@@ -87,10 +86,9 @@ def fixed_grid(bench: Path, out: Path) -> tuple[list, float]:
         pts = a.runs[-1].points
     opts = AdaptiveOptions.from_values(dict(AdaptivePreload.from_values({}).values))
     model = LoopModel(load_motor("paper"), steps_per_cycle=opts.steps_per_cycle,
-                      settle_cycles=125)
+                      settle_cycles=125)  # settle_s 0.05 s at 2.5 kHz
     rounding = float(section_defaults("load_cell")["resolution_n"]) / math.sqrt(12)
     rows = []
-    t0 = time.perf_counter()
     for n in PREFIXES:
         p = pts.iloc[:n]
         k = len(p)
@@ -104,11 +102,11 @@ def fixed_grid(bench: Path, out: Path) -> tuple[list, float]:
         changes = int(np.unique(p["preload_target_n"]).size)
         bench_s = changes * opts.preload_change_s + k * (0.05 + 0.2 + opts.overhead_s)
         rows.append((n, bench_s, est))
-    return rows, (time.perf_counter() - t0) / len(PREFIXES)
+    return rows
 
 
-def adaptive(bench: Path, out: Path):
-    proto = make_protocol("preload", {}, {"adaptive": True, "adaptive_target": "k3=3%,mu=3%",
+def adaptive(bench: Path, out: Path, target: str):
+    proto = make_protocol("preload", {}, {"adaptive": True, "adaptive_target": target,
                                           "adaptive_max_points": 24, "adaptive_motor": "paper"})
     proto = TimedPreload(values=proto.values)
     with store.locked(out) as archive, connect(bench, sim=True) as b:
@@ -122,47 +120,48 @@ def _dev(value: float, sigma: float, truth: float) -> float:
     return (value - truth) / sigma if sigma > 0 else math.nan
 
 
+def _row(name, design, n, t, reached, values, sigmas, truth, note=""):
+    cells = []
+    for q in ("k3_n_per_m", "mu"):
+        v, sg = values[q], sigmas[q]
+        cells.append(f"{v:>10.4g} {100 * sg / v:>7.2f} {_dev(v, sg, getattr(truth, q)):>+6.2f}")
+    print(f"{name:<17} {design:<9} {n:>6} {t:>8.0f} {reached:>7} {cells[0]} {cells[1]} {note}")
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
     quick = "--quick" in argv
+    target = argv[argv.index("--target") + 1] if "--target" in argv else "k3=3%,mu=3%"
+    goals = parse_targets(target)
     truths = TRUTHS[:2] if quick else TRUTHS
-    print(f"adaptive vs fixed preload grid, targets sigma/value <= 3 % (k3, mu), "
-          f"{len(truths)} truths{' (--quick)' if quick else ''}; bench time from the model")
-    head = (f"{'truth':<17} {'design':<9} {'points':>6} {'bench s':>8} {'reached':>7} "
-            f"{'k3':>10} {'s(k3)%':>7} {'dev':>6} {'mu':>7} {'s(mu)%':>7} {'dev':>6} "
-            f"{'s/decision':>10}")
-    print(head)
-    ratios_n, ratios_t = [], []
+    print(f"adaptive vs fixed preload grid, targets {target} (relative 1 sigma), "
+          f"{len(truths)} truths{' (--quick)' if quick else ''}; bench time from the model; "
+          "both fitted from paper by the loop's estimator (k3, mu, gamma, force gain)")
+    print(f"{'truth':<17} {'design':<9} {'points':>6} {'bench s':>8} {'reached':>7} "
+          f"{'k3':>10} {'s(k3)%':>7} {'dev':>6} {'mu':>7} {'s(mu)%':>7} {'dev':>6}")
+    ratios_n, ratios_t, decisions = [], [], []
     for name, body in truths:
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(tmp)
             bench = bench_file(folder, body)
             truth = load_motor(folder / "truth.toml")
-            res, pts, times = adaptive(bench, folder / "adaptive.h5")
-            grid, grid_fit_s = fixed_grid(bench, folder / "grid.h5")
+            res, pts, times = adaptive(bench, folder / "adaptive.h5", target)
+            grid = fixed_grid(bench, folder / "grid.h5")
+        decisions += times
         s = res.summary
         ok = str(s.get("adaptive_stop", "")).startswith("targets reached")
         n_a = len(pts)
         t_a = float(pts["bench_time_model_s"].iloc[-1])
-        vals = {}
-        for q in ("k3_n_per_m", "mu"):
-            v, sg = float(s.get(f"adaptive_{q}", math.nan)), float(s.get(f"adaptive_sigma_{q}",
-                                                                            math.nan))
-            vals[q] = (v, sg, _dev(v, sg, getattr(truth, q)))
-        dec = f"{np.mean(times):.2f}" if times else ""
-        print(f"{name:<17} {'adaptive':<9} {n_a:>6} {t_a:>8.0f} {str(ok):>7} "
-              f"{vals['k3_n_per_m'][0]:>10.4g} {100 * vals['k3_n_per_m'][1] / vals['k3_n_per_m'][0]:>7.2f} "
-              f"{vals['k3_n_per_m'][2]:>+6.2f} {vals['mu'][0]:>7.4g} "
-              f"{100 * vals['mu'][1] / vals['mu'][0]:>7.2f} {vals['mu'][2]:>+6.2f} {dec:>10}")
-        reached = [r for r in grid if all(r[2].sigma_rel[q] <= g for q, g in TARGETS.items())]
+        vals = {q: float(s.get(f"adaptive_{q}", math.nan)) for q in ("k3_n_per_m", "mu")}
+        sigs = {q: float(s.get(f"adaptive_sigma_{q}", math.nan)) for q in ("k3_n_per_m", "mu")}
+        dec = (f"decision CPU s mean {np.mean(times):.2f} max {np.max(times):.2f}"
+               if times else "")
+        _row(name, "adaptive", n_a, t_a, str(ok), vals, sigs, truth, dec)
+        reached = [r for r in grid if all(r[2].sigma_rel[q] <= g for q, g in goals.items())]
         n_g, t_g, est = reached[0] if reached else grid[-1]
-        sg = est.sigma_rel
-        print(f"{'':<17} {'fixed':<9} {n_g:>6} {t_g:>8.0f} {str(bool(reached)):>7} "
-              f"{est.values['k3_n_per_m']:>10.4g} {100 * sg['k3_n_per_m']:>7.2f} "
-              f"{_dev(est.values['k3_n_per_m'], sg['k3_n_per_m'] * est.values['k3_n_per_m'], truth.k3_n_per_m):>+6.2f} "
-              f"{est.values['mu']:>7.4g} {100 * sg['mu']:>7.2f} "
-              f"{_dev(est.values['mu'], sg['mu'] * est.values['mu'], truth.mu):>+6.2f} "
-              f"{grid_fit_s:>10.2f}")
+        _row("", "fixed", n_g, t_g, str(bool(reached)), est.values,
+             {q: est.sigma_rel[q] * est.values[q] for q in ("k3_n_per_m", "mu")}, truth,
+             "" if reached else "(all 24 points)")
         print(f"{'':<17} stop: {s.get('adaptive_stop', '')}"
               + ("" if res.status == "complete" and not res.error else
                  f" [{res.status}: {(res.error.strip().splitlines() or [''])[-1]}]"), flush=True)
@@ -170,10 +169,15 @@ def main(argv: list[str] | None = None) -> None:
             ratios_n.append(n_g / n_a)
             ratios_t.append(t_g / t_a)
     if ratios_n:
-        print(f"where both reached the targets: fixed/adaptive points x{np.median(ratios_n):.2f}, "
-              f"bench time x{np.median(ratios_t):.2f} (median; goal >= 2)")
+        print(f"where both reached the targets ({len(ratios_n)} of {len(truths)}): "
+              f"fixed/adaptive points x{np.median(ratios_n):.2f}, bench time "
+              f"x{np.median(ratios_t):.2f} (median; goal >= 2)")
     else:
         print("no truth where both designs reached the targets")
+    if decisions:
+        print(f"decision CPU time per point over all runs: mean {np.mean(decisions):.2f} s, "
+              f"median {np.median(decisions):.2f} s, max {np.max(decisions):.2f} s "
+              f"({len(decisions)} decisions; goal < 1 s)")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ import pytest
 
 from labrig import store
 from labrig.adaptive.cli import AdaptiveRunEngine, make_protocol
-from labrig.adaptive.loop import DECISION_COLUMNS
+from labrig.adaptive.estimator import NAMES
+from labrig.adaptive.loop import DECISION_COLUMNS, MIN_DEGREES_OF_FREEDOM
 from labrig.bench.bench import connect
 from labrig.bench.config import load_bench
 from labrig.cli import main
@@ -116,13 +117,16 @@ def test_a_resumed_run_chooses_what_the_uninterrupted_one_chose(bench_file, unin
 
 def test_an_unreachable_target_is_named_with_the_run_that_would_help(tmp_path):
     # at 10-12 N the paper motor is stalled by its tangential stiffness: the speed is ~0 and
-    # says nothing about k3 or mu
+    # says nothing about k3 or mu; the loop judges a target once the fit of its four parameters
+    # (k3, mu, gamma, force gain) has three degrees of freedom: after 7 points
     proto = make_protocol("preload", {"preload_start_n": 10.0, "preload_stop_n": 12.0,
                                       "both_directions": False},
-                          {**ADAPTIVE, "adaptive_target": "k3=3%,mu=3%"})
+                          {**ADAPTIVE, "adaptive_target": "k3=3%,mu=3%",
+                           "adaptive_max_points": 12})
     with store.locked(tmp_path / "x.h5") as archive, connect(None, sim=True) as bench:
         result = AdaptiveRunEngine(bench, archive, progress=False).run(proto)
-    assert result.status == "complete" and result.n_points == 3
+    assert len(NAMES) == 4 and MIN_DEGREES_OF_FREEDOM == 3
+    assert result.status == "complete" and result.n_points == 7
     stop = result.summary["adaptive_stop"]
     assert "k3 = 3 % is not reachable from preload points" in stop
     assert "an amplitude_frequency run" in stop and "a mechanical run" in stop

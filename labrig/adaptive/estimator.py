@@ -227,11 +227,19 @@ class LoopModel:
         ``per_job`` settings each: first over :data:`SHORT_WINDOW_CYCLES`, then the whole
         window for the settings whose first job is not steady over it."""
         period = 1.0 / drive.frequency_hz
-        kw = dict(steps_per_cycle=self.steps_per_cycle, step_factor=step_factor)
+        spc = self.steps_per_cycle
+
+        def advance(ms: list[MotorParams], st: simulate.SimState, cycles: int,
+                    rows: slice | np.ndarray) -> simulate.SimState:
+            out, _ = simulate.advance_many(ms, drive, st, cycles * period, preload_n=pre[rows],
+                                           load_n=lo[rows], steps_per_cycle=spc,
+                                           step_factor=step_factor)
+            return out
+
+        every = slice(None)
         state = simulate.initial_state_many(motors, drive, pre, lo, mover_velocity_m_s=0.0)
         if self.settle_cycles:
-            state, _ = simulate.advance_many(motors, drive, state, self.settle_cycles * period,
-                                             preload_n=pre, load_n=lo, **kw)
+            state = advance(motors, state, self.settle_cycles, every)
         x0 = state.mover_x_m.copy()
         half = max(1, window // 2)
         short = max(1, min(window, SHORT_WINDOW_CYCLES) // 2)
@@ -239,8 +247,7 @@ class LoopModel:
             short = half
         xs = [x0]
         for _ in range(2):
-            state, _ = simulate.advance_many(motors, drive, state, short * period, preload_n=pre,
-                                             load_n=lo, **kw)
+            state = advance(motors, state, short, every)
             xs.append(state.mover_x_m.copy())
         v = (xs[2] - xs[0]) / (2 * short * period)
         d = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (2 * short * period)
@@ -249,15 +256,16 @@ class LoopModel:
         steady = d[:per_job] <= STEADY_REL * np.abs(v[:per_job])
         idx = np.flatnonzero(~np.tile(steady, len(motors) // per_job))
         if idx.size:
-            sub = simulate.SimState(state.t_s, *(a[idx] for a in (
-                state.y1, state.y2, state.v1, state.v2, state.tangential_force_n,
-                state.mover_x_m, state.mover_v_m_s)),
-                None if state.impact_steps_left is None else state.impact_steps_left[idx])
+            sub = simulate.SimState(
+                state.t_s, y1=state.y1[idx], y2=state.y2[idx], v1=state.v1[idx],
+                v2=state.v2[idx], tangential_force_n=state.tangential_force_n[idx],
+                mover_x_m=state.mover_x_m[idx], mover_v_m_s=state.mover_v_m_s[idx],
+                impact_steps_left=(None if state.impact_steps_left is None
+                                   else state.impact_steps_left[idx]))
             ms = [motors[i] for i in idx]
-            kw_sub = dict(preload_n=pre[idx], load_n=lo[idx], **kw)
-            sub, _ = simulate.advance_many(ms, drive, sub, (half - 2 * short) * period, **kw_sub)
+            sub = advance(ms, sub, half - 2 * short, idx)
             mid = sub.mover_x_m.copy()
-            sub, _ = simulate.advance_many(ms, drive, sub, half * period, **kw_sub)
+            sub = advance(ms, sub, half, idx)
             end = sub.mover_x_m
             v[idx] = (end - x0[idx]) / (2 * half * period)
             d[idx] = np.abs((end - mid) - (mid - x0[idx])) / (2 * half * period)
@@ -292,7 +300,9 @@ class LoopModel:
         if not missing:
             return None
         arr = np.array(missing, float)
-        return Settings(*(arr[:, j] for j in range(6)), arr[:, 6].astype(int))
+        return Settings(preload_n=arr[:, 0], load_n=arr[:, 1], direction=arr[:, 2],
+                        frequency_hz=arr[:, 3], vpp_v=arr[:, 4], offset_v=arr[:, 5],
+                        window_cycles=arr[:, 6].astype(int))
 
     def table(self, node: tuple[int, ...], settings: Settings) -> np.ndarray:
         """The linearisation at ``node`` of each setting, rows ``[v, dv/dx (one per
@@ -361,7 +371,8 @@ class LoopModel:
         return t[:, _V], t[:, _J], t[:, _DF], t[:, _DL], t[:, _U]
 
     # the fit ----------------------------------------------------------------------------------
-    def _linear(self, obs: Observations, x, free: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _linear(self, obs: Observations, x, free: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """The data's linearisation at the node of ``x``: ``(w, r, J, cost)`` with ``r`` the
         residuals (m/s) at ``x`` itself, ``w`` their weights (1/(m/s)^2), ``J`` per unit ln and
         ``cost`` chi-squared plus the prior's; ``free``: 1 for a free coordinate, 0 for one
