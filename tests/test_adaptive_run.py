@@ -207,3 +207,23 @@ def test_an_adaptive_campaign_makes_preload_and_mechanical_adaptive(tmp_path):
     assert kinds == {"amplitude_frequency": False, "preload": True, "mechanical": True,
                      "frequency_speed": False, "step_resolution": False}
     assert stops["preload"].startswith("max points (4)") and stops["mechanical"]
+
+
+def test_the_report_links_the_sigma_figure_and_the_sequence(uninterrupted, bench_file, tmp_path):
+    """write_adaptive_figures puts the run's figure beside the report and a section in its
+    index.html linking it, with the points in the order chosen."""
+    from labrig.adaptive.report import write_adaptive_figures
+
+    archive = bench_file.parent / "whole.h5"
+    (tmp_path / "index.html").write_text("<html><body><h1>report</h1></body></html>")
+    figures = write_adaptive_figures(archive, tmp_path)
+    assert [f.name for f in figures] == ["run-0001-adaptive.png"] and figures[0].stat().st_size
+    page = (tmp_path / "index.html").read_text()
+    assert page.index("<h1>report</h1>") < page.index('<section id="adaptive">') \
+        < page.index("</body>")
+    assert '<img src="run-0001-adaptive.png"' in page
+    _, points, _, _ = uninterrupted
+    # one line per point in the order chosen, the first coarse at 1 N
+    rows = page.split("<pre>")[1].split("</pre>")[0].splitlines()[1:]
+    assert len(rows) == len(points) and rows[0].split()[:2] == ["1", "1"]
+    assert "coarse" in rows[0]

@@ -3,6 +3,7 @@ and sigma(mu)/mu against the number of points and the bench time (docs/adaptive.
 
 from __future__ import annotations
 
+import html
 import math
 import os
 from pathlib import Path
@@ -70,16 +71,38 @@ def draw_sigma_figure(points: pd.DataFrame, path: str | os.PathLike[str], title:
 
 def write_adaptive_figures(archive_path: str | os.PathLike[str],
                            out_dir: str | os.PathLike[str]) -> list[Path]:
-    """One figure per adaptive run of the archive in ``out_dir`` (``<run>-adaptive.png``)."""
+    """One figure per adaptive run of the archive in ``out_dir`` (``<run>-adaptive.png``);
+    when ``out_dir/index.html`` exists (the report), a section "Adaptive runs" before its end
+    links each figure with the run's points in the order chosen."""
     from labrig import store
-    from labrig.adaptive.protocols import is_adaptive
+    from labrig.adaptive.protocols import adaptive_spec, is_adaptive
+    from labrig.runner.protocol import protocol_class
 
     out = []
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     with store.open(archive_path, "r") as archive:
         runs = [(r.name, r.protocol, r.points) for r in archive.runs
                 if is_adaptive(r.parameters) and len(r.points)]
+    parts = []
     for name, protocol, points in runs:
-        out.append(draw_sigma_figure(points, Path(out_dir) / f"{name}-adaptive.png",
-                                     f"{name} {protocol} (adaptive)"))
+        figure = draw_sigma_figure(points, Path(out_dir) / f"{name}-adaptive.png",
+                                   f"{name} {protocol} (adaptive)")
+        out.append(figure)
+        spec = adaptive_spec(protocol_class(protocol))
+        table = "\n".join(sequence_lines(points, str(spec.target))) if spec else ""
+        parts.append(f'<h3>{html.escape(name)} {html.escape(protocol)}</h3>\n'
+                     f'<p><a href="{figure.name}"><img src="{figure.name}" width="720" '
+                     f'alt="sigma against points and bench time, {html.escape(name)}"></a></p>'
+                     f"\n<p>Points in the order chosen (σ before each point; bench time after "
+                     f"it, clock and model):</p>\n<pre>{html.escape(table)}</pre>")
+    index = Path(out_dir) / "index.html"
+    if parts and index.exists():
+        page = index.read_text(encoding="utf-8")
+        section = ('<section id="adaptive"><h2>Adaptive runs</h2>\n<p>σ(k3)/k3 and σ(μ)/μ '
+                   "of the loop's estimate against the number of points and the modelled bench "
+                   "time (docs/adaptive.md).</p>\n" + "\n".join(parts) + "</section>\n")
+        if '<section id="adaptive">' not in page:
+            end = page.rfind("</body>")
+            page = page[:end] + section + page[end:] if end >= 0 else page + section
+            index.write_text(page, encoding="utf-8")
     return out
