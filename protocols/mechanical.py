@@ -76,7 +76,8 @@ class Mechanical(Protocol):
 
     def loads_n(self) -> np.ndarray:
         """The loads the run may hang (N): ``0..load_max_n`` in ``load_step_n`` steps."""
-        return np.round(np.arange(self.planned_points()) * self.load_step_n, 12)
+        n = int(self.load_max_n / self.load_step_n + 1e-9) + 1
+        return np.round(np.arange(n) * self.load_step_n, 12)
 
     def setup(self, bench: ProtocolBench) -> None:
         bench.drive.off()

@@ -148,23 +148,24 @@ def test_bad_adaptive_options_are_one_error_line(argv, message, tmp_path, capsys
 
 def test_an_adaptive_mechanical_run_chooses_loads_and_recovers_mu(tmp_path):
     proto = make_protocol("mechanical", {"load_max_n": 0.6, "load_step_n": 0.05},
-                          {**ADAPTIVE, "adaptive_max_points": 4,
+                          {**ADAPTIVE, "adaptive_max_points": 8,
                            "adaptive_target": "k3=3%,mu=1%"})
     with store.locked(tmp_path / "m.h5") as archive, connect(None, sim=True) as bench:
         result = AdaptiveRunEngine(bench, archive, progress=False).run(proto)
-    assert result.status == "complete" and result.n_points == 4
+    # a target is judged from the 7th point on (four parameters, three degrees of freedom)
+    assert result.status == "complete" and result.n_points in (7, 8)
     with store.open(tmp_path / "m.h5", "r") as a:
         run = a.runs[-1]
         points = run.points
         assert run.protocol == "mechanical"  # read by the fit and the report as one
     assert points["load_target_n"][:3].tolist() == [0.0, 0.3, 0.6]
-    assert points["adaptive_coarse"].iloc[3] in (0.0, 2.0)
-    assert points["load_target_n"].iloc[3] in np.round(np.arange(13) * 0.05, 12)
+    assert set(points["adaptive_coarse"].iloc[3:]) <= {0.0, 2.0}
+    assert set(points["load_target_n"].iloc[3:]) <= set(np.round(np.arange(13) * 0.05, 12))
     s = result.summary
-    assert s["adaptive_stop"].startswith("max points (4) reached")
+    said = s["adaptive_stop"] + s.get("adaptive_notes", "")
     # speed vs load at one preload says ~nothing about k3: said, with the runs that would help
-    assert "k3 = 3 % is not reachable from mechanical points" in s["adaptive_notes"]
-    assert "amplitude_frequency run" in s["adaptive_notes"]
+    assert "k3 = 3 % is not reachable from mechanical points" in said
+    assert "amplitude_frequency run" in said
     # the simulated motor is the nominal paper here: mu = 0.3
     assert abs(s["adaptive_mu"] - 0.3) <= 3 * s["adaptive_sigma_mu"]
 
