@@ -1,24 +1,26 @@
 """Adaptive preload runs against today's fixed grid, over truths from the physical box
-(issue 21, benchmark).
+(issue 21, benchmark; results in docs/adaptive.md).
 
 Each truth is a motor TOML (``base = "paper"`` with k3 and mu changed; and the ``bench``
 preset) simulated by the embedded bench (``--sim``, the virtual clock); both designs are fitted
 from the nominal ``paper`` by the adaptive loop's estimator (:mod:`labrig.adaptive.estimator`:
-k3 and mu, the rest held at the nominal's values), so the comparison is of the designs:
+k3, mu, gamma and the force gain, the rest held at the nominal's values), so the comparison is
+of the designs:
 
-* adaptive: :class:`labrig.adaptive.AdaptivePreload`, targets sigma(k3)/k3 <= 3 % and
-  sigma(mu)/mu <= 3 %, at most 24 points;
+* adaptive: the adaptive preload protocol, the targets given (default sigma(k3)/k3 <= 3 % and
+  sigma(mu)/mu <= 3 %), at most 24 points;
 * fixed: today's preload grid (1-12 N in 1 N steps, both directions: 24 points), fitted on its
-  first 6, 12, 18 and 24 points (the grid's order) to find where it reaches the targets.
+  first 6, 8, ..., 24 points (the grid's order) to find where it reaches the targets.
 
 Bench time is the bench-time model's (:mod:`labrig.adaptive.loop`, defaults: a preload change
 60 s, a point 1.25 s). Printed per truth: points and modelled bench time to reach the targets
-(or not reached), the final k3 and mu with sigma and dev/sigma, and the decision's wall time
-per point (the loop's fit and the criterion). Goals: 2x fewer points and 2x less bench time
-than the grid at the same recovery (|dev| <= 2 sigma); under 1 s per decision.
+(or not reached), the final k3 and mu with sigma and dev/sigma, and the CPU time of each
+decision (the loop's fit, the reachability and the criterion). Goals: 2x fewer points and 2x
+less bench time than the grid at the same recovery (|dev| <= 2 sigma); under 1 s per decision.
 
-Usage: ``python benchmarks/bench_adaptive.py [--quick]`` (``--quick``: 2 truths, ``bench``
-and one from the box; the full set of 6 takes about an hour on a loaded 2-core machine).
+Usage: ``python benchmarks/bench_adaptive.py [--quick] [--target k3=3%,mu=3%]``
+(``--quick``: 2 truths, ``bench`` and one from the box; the 6 take ~20 min on the loaded
+2-core machine).
 """
 
 from __future__ import annotations
