@@ -12,7 +12,8 @@ import pytest
 
 from labrig import store
 from labrig.adaptive.cli import AdaptiveRunEngine, make_protocol
-from labrig.adaptive.loop import DECISION_COLUMNS
+from labrig.adaptive.estimator import NAMES
+from labrig.adaptive.loop import DECISION_COLUMNS, MIN_DEGREES_OF_FREEDOM
 from labrig.bench.bench import connect
 from labrig.bench.config import load_bench
 from labrig.cli import main
@@ -116,13 +117,16 @@ def test_a_resumed_run_chooses_what_the_uninterrupted_one_chose(bench_file, unin
 
 def test_an_unreachable_target_is_named_with_the_run_that_would_help(tmp_path):
     # at 10-12 N the paper motor is stalled by its tangential stiffness: the speed is ~0 and
-    # says nothing about k3 or mu
+    # says nothing about k3 or mu; the loop judges a target once the fit of its four parameters
+    # (k3, mu, gamma, force gain) has three degrees of freedom: after 7 points
     proto = make_protocol("preload", {"preload_start_n": 10.0, "preload_stop_n": 12.0,
                                       "both_directions": False},
-                          {**ADAPTIVE, "adaptive_target": "k3=3%,mu=3%"})
+                          {**ADAPTIVE, "adaptive_target": "k3=3%,mu=3%",
+                           "adaptive_max_points": 12})
     with store.locked(tmp_path / "x.h5") as archive, connect(None, sim=True) as bench:
         result = AdaptiveRunEngine(bench, archive, progress=False).run(proto)
-    assert result.status == "complete" and result.n_points == 3
+    assert len(NAMES) == 4 and MIN_DEGREES_OF_FREEDOM == 3
+    assert result.status == "complete" and result.n_points == 7
     stop = result.summary["adaptive_stop"]
     assert "k3 = 3 % is not reachable from preload points" in stop
     assert "an amplitude_frequency run" in stop and "a mechanical run" in stop
@@ -144,23 +148,24 @@ def test_bad_adaptive_options_are_one_error_line(argv, message, tmp_path, capsys
 
 def test_an_adaptive_mechanical_run_chooses_loads_and_recovers_mu(tmp_path):
     proto = make_protocol("mechanical", {"load_max_n": 0.6, "load_step_n": 0.05},
-                          {**ADAPTIVE, "adaptive_max_points": 4,
+                          {**ADAPTIVE, "adaptive_max_points": 8,
                            "adaptive_target": "k3=3%,mu=1%"})
     with store.locked(tmp_path / "m.h5") as archive, connect(None, sim=True) as bench:
         result = AdaptiveRunEngine(bench, archive, progress=False).run(proto)
-    assert result.status == "complete" and result.n_points == 4
+    # a target is judged from the 7th point on (four parameters, three degrees of freedom)
+    assert result.status == "complete" and result.n_points in (7, 8)
     with store.open(tmp_path / "m.h5", "r") as a:
         run = a.runs[-1]
         points = run.points
         assert run.protocol == "mechanical"  # read by the fit and the report as one
     assert points["load_target_n"][:3].tolist() == [0.0, 0.3, 0.6]
-    assert points["adaptive_coarse"].iloc[3] in (0.0, 2.0)
-    assert points["load_target_n"].iloc[3] in np.round(np.arange(13) * 0.05, 12)
+    assert set(points["adaptive_coarse"].iloc[3:]) <= {0.0, 2.0}
+    assert set(points["load_target_n"].iloc[3:]) <= set(np.round(np.arange(13) * 0.05, 12))
     s = result.summary
-    assert s["adaptive_stop"].startswith("max points (4) reached")
+    said = s["adaptive_stop"] + s.get("adaptive_notes", "")
     # speed vs load at one preload says ~nothing about k3: said, with the runs that would help
-    assert "k3 = 3 % is not reachable from mechanical points" in s["adaptive_notes"]
-    assert "amplitude_frequency run" in s["adaptive_notes"]
+    assert "k3 = 3 % is not reachable from mechanical points" in said
+    assert "amplitude_frequency run" in said
     # the simulated motor is the nominal paper here: mu = 0.3
     assert abs(s["adaptive_mu"] - 0.3) <= 3 * s["adaptive_sigma_mu"]
 
@@ -203,3 +208,23 @@ def test_an_adaptive_campaign_makes_preload_and_mechanical_adaptive(tmp_path):
     assert kinds == {"amplitude_frequency": False, "preload": True, "mechanical": True,
                      "frequency_speed": False, "step_resolution": False}
     assert stops["preload"].startswith("max points (4)") and stops["mechanical"]
+
+
+def test_the_report_links_the_sigma_figure_and_the_sequence(uninterrupted, bench_file, tmp_path):
+    """write_adaptive_figures puts the run's figure beside the report and a section in its
+    index.html linking it, with the points in the order chosen."""
+    from labrig.adaptive.report import write_adaptive_figures
+
+    archive = bench_file.parent / "whole.h5"
+    (tmp_path / "index.html").write_text("<html><body><h1>report</h1></body></html>")
+    figures = write_adaptive_figures(archive, tmp_path)
+    assert [f.name for f in figures] == ["run-0001-adaptive.png"] and figures[0].stat().st_size
+    page = (tmp_path / "index.html").read_text()
+    assert page.index("<h1>report</h1>") < page.index('<section id="adaptive">') \
+        < page.index("</body>")
+    assert '<img src="run-0001-adaptive.png"' in page
+    _, points, _, _ = uninterrupted
+    # one line per point in the order chosen, the first coarse at 1 N
+    rows = page.split("<pre>")[1].split("</pre>")[0].splitlines()[1:]
+    assert len(rows) == len(points) and rows[0].split()[:2] == ["1", "1"]
+    assert "coarse" in rows[0]

@@ -1,14 +1,24 @@
-"""The loop's estimate of k3 and mu from the points so far (docs/adaptive.md, the estimate).
+"""The loop's estimate of the motor from the points so far (docs/adaptive.md, the estimate).
 
-A small weighted least-squares fit of the time-domain velocity model of :mod:`labrig.fit.model`
-(:func:`~labrig.fit.model.steady_velocity_many`, one batched run per drive) in the coordinates
-``x = (ln k3/k3_nom, ln mu/mu_nom)``; every other motor parameter is held at the nominal
-motor's value. Errors in variables by effective variance, ``sigma^2 = sigma_v^2 + u^2 + (dv/dF0
-sigma_F)^2 + (dv/dF_L sigma_L)^2`` (``u`` the model's own unsteadiness over the window); a weak Gaussian prior ``x ~ N(0, PRIOR_SIGMA^2)`` keeps the
-information matrix regular before the data identify both. The first fit scans a grid over the
-fit's physical bounds (:data:`labrig.fit.parameters.PARAMETERS`), later ones start from the
-previous estimate (warm start). The Jacobian is by forward differences, all variants of a drive
-in one batched run.
+A weighted least-squares fit of the time-domain velocity model (the kernel of
+:mod:`labrig.physics.simulate`, as :mod:`labrig.fit.model`) over what the fixed fit fits of a
+velocity run: k3 and mu (the targets) and the nuisances gamma and the force gain, in the
+coordinates ``x = ln(value / nominal)``; the rest (viscous friction, the bench terms) held at
+the nominal motor's values, as the fit's base model holds its terms. Errors in variables by
+effective variance, ``sigma^2 = sigma_v^2 + u^2 + (dv/dF0 sigma_F)^2 + (dv/dF_L sigma_L)^2``
+(``u`` the model's own unsteadiness over the window); a weak Gaussian prior
+``x ~ N(0, PRIOR_SIGMA^2)`` keeps the information matrix regular before the data identify
+every coordinate.
+
+The model is linearised on lattices of ``x``: at a node (:data:`LATTICE` apart) each distinct
+bench setting (the protocol's target preload, load, direction and drive) is simulated at the
+node and with the preload stepped either side (and the load); at a coarse node
+(:data:`JACOBIAN_LATTICE` apart) with each coordinate stepped (the Jacobian, reused by the
+nodes around it); every run of a drive batched in one simulator call, and kept. A point is
+the model of its setting corrected to its measured forces (to second order in the preload).
+The fit is Levenberg-Marquardt on these linearisations: a decision simulates only where the
+estimate reaches a new node or a setting is new, and its result is a deterministic function
+of the data and the start (the resumed run repeats it).
 """
 
 from __future__ import annotations
@@ -23,16 +33,43 @@ from labrig.fit.parameters import parameter
 from labrig.physics import simulate
 from labrig.physics.params import MotorParams
 
-__all__ = ["Settings", "Observations", "Estimate", "LoopModel", "PRIOR_SIGMA"]
+__all__ = ["Settings", "Observations", "Estimate", "LoopModel", "PRIOR_SIGMA", "NAMES",
+           "TARGETS", "repeats"]
 
-#: 1-sigma width of the prior on ln(k3/k3_nom) and ln(mu/mu_nom)
+#: the estimated parameters (motor fields), in coordinate order; the first two are the targets
+NAMES = ("k3_n_per_m", "mu", "gamma", "force_gain_n_per_v")
+TARGETS = NAMES[:2]
+#: 1-sigma width of the prior on each coordinate (ln)
 PRIOR_SIGMA = 2.0
 #: forward-difference step of the coordinates (ln)
 FD_STEP = 0.03
-#: preload / load difference step, in reading sigmas
-FORCE_STEP_SIGMAS = 2.0
+#: spacing of the linearisation nodes in each coordinate (ln): the model's value and force
+#: slopes at the fine lattice, its Jacobian in the coordinates at the coarse one (reused by
+#: the fine nodes around it)
+LATTICE = 0.1
+JACOBIAN_LATTICE = 0.2
+#: the window (cycles) a setting is first averaged over; the rest of its window is simulated
+#: only where the model is not steady over it (its halves differ by more than STEADY_REL)
+SHORT_WINDOW_CYCLES = 100
+STEADY_REL = 1e-4
+#: preload step either side (N) and load step (N) of the force slopes
+PRELOAD_STEP_N = 0.05
+LOAD_STEP_N = 0.05
 #: floor on a velocity's standard error (m/s), as the fit's
 VELOCITY_SIGMA_FLOOR_M_S = 2e-6
+#: accuracy factor of the loop model's time step (simulate.STEP_FACTOR is 0.3): 0.6 moves a
+#: full-contact speed by <= 0.1 % (0.6 % in contact loss) at a third of the cost
+STEP_FACTOR = 0.6
+#: accuracy factor of the Jacobian's (and the design's) runs: differences of runs at one step
+JACOBIAN_STEP_FACTOR = 1.0
+#: the nuisances are held at the nominal while the points number fewer than the estimated
+#: parameters plus this
+HOLD_NUISANCES_BELOW = 3
+#: Levenberg-Marquardt trials per fit at most
+MAX_STEPS = 12
+#: columns of a setting's linearisation row
+_V, _J, _DF, _D2F, _DL, _U = 0, slice(1, 1 + len(NAMES)), 5, 6, 7, 8
+_ROW = 9
 
 
 @dataclass(frozen=True)
@@ -51,24 +88,35 @@ class Settings:
     def __len__(self) -> int:
         return int(self.preload_n.size)
 
+    def keys(self) -> list[tuple[float, ...]]:
+        """One hashable key per setting (forces rounded to 1 uN)."""
+        return [(round(float(a), 6), round(float(b), 6), float(c), float(d), float(e),
+                 float(f), int(g))
+                for a, b, c, d, e, f, g in zip(self.preload_n, self.load_n, self.direction,
+                                               self.frequency_hz, self.vpp_v, self.offset_v,
+                                               self.window_cycles)]
+
 
 @dataclass(frozen=True)
 class Observations:
-    """Measured velocities (m/s) at ``settings`` with their standard errors: velocity
-    (m/s), preload and load readings (N)."""
+    """Measured velocities (m/s) at the target ``settings`` with the measured forces' offsets
+    from the targets (preload, load: N) and the standard errors of the velocity (m/s) and of
+    the preload and load readings (N)."""
 
     settings: Settings
     velocity_m_s: np.ndarray
     sigma_m_s: np.ndarray
     sigma_preload_n: np.ndarray
     sigma_load_n: np.ndarray
+    preload_offset_n: np.ndarray
+    load_offset_n: np.ndarray
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """The loop's estimate: ``x`` (ln coordinates), ``values`` (k3 N/m, mu), ``covariance`` of
-    ``x`` (so ``sqrt(diag)`` is the relative 1-sigma), ``information`` (its inverse, prior
-    included), chi-squared and the number of points."""
+    """The loop's estimate: ``x`` (ln coordinates of :data:`NAMES`), ``values`` (their units),
+    ``covariance`` of ``x`` (so ``sqrt(diag)`` is the relative 1-sigma), ``information`` (its
+    inverse, prior included), chi-squared and the number of points."""
 
     x: np.ndarray
     values: dict[str, float]
@@ -79,48 +127,77 @@ class Estimate:
 
     @property
     def sigma_rel(self) -> dict[str, float]:
-        """Relative 1-sigma of k3 and mu."""
+        """Relative 1-sigma of the targets (k3, mu)."""
         s = np.sqrt(np.maximum(np.diag(self.covariance), 0.0))
-        return {"k3_n_per_m": float(s[0]), "mu": float(s[1])}
+        return {n: float(s[i]) for i, n in enumerate(TARGETS)}
+
+    @property
+    def sigma_rel_all(self) -> dict[str, float]:
+        """Relative 1-sigma of every estimated parameter."""
+        s = np.sqrt(np.maximum(np.diag(self.covariance), 0.0))
+        return {n: float(s[i]) for i, n in enumerate(NAMES)}
 
 
 class LoopModel:
-    """The velocity model over ``(k3, mu)`` at the nominal motor ``nominal``."""
+    """The velocity model over :data:`NAMES` around the nominal motor ``nominal``;
+    ``with_load``: the points' loads vary (their load slope enters the errors)."""
 
-    NAMES = ("k3_n_per_m", "mu")
+    NAMES = NAMES
 
     def __init__(self, nominal: MotorParams, *, steps_per_cycle: int = 100,
-                 settle_cycles: int = 100) -> None:
+                 settle_cycles: int = 100, with_load: bool = False,
+                 step_factor: float = STEP_FACTOR) -> None:
         self.nominal = nominal
         self.steps_per_cycle = int(steps_per_cycle)
         self.settle_cycles = int(settle_cycles)
-        bounds = [parameter(n).bounds for n in self.NAMES]
-        #: the fit's physical bounds of k3 and mu, as coordinates
-        self.lo = self.x_of(bounds[0][0], bounds[1][0])
-        self.hi = self.x_of(bounds[0][1], bounds[1][1])
+        self.with_load = bool(with_load)
+        self.step_factor = float(step_factor)
+        lo, hi = [], []
+        for n in NAMES:
+            a, b = parameter(n).physical_bounds(float(getattr(nominal, n)))
+            lo.append(math.log(a / getattr(nominal, n)))
+            hi.append(math.log(b / getattr(nominal, n)))
+        #: the fit's physical bounds, as coordinates
+        self.lo, self.hi = np.array(lo), np.array(hi)
+        self._rows: dict[tuple, np.ndarray] = {}
+        #: batched runs and trajectories simulated so far
+        self.calls = 0
+        self.trajectories = 0
 
+    # coordinates ------------------------------------------------------------------------------
     def motor(self, x) -> MotorParams:
-        """The nominal motor with k3 and mu at ``x``."""
-        return self.nominal.replace(k3_n_per_m=self.nominal.k3_n_per_m * math.exp(float(x[0])),
-                                    mu=self.nominal.mu * math.exp(float(x[1])))
+        """The nominal motor with the estimated fields at ``x``."""
+        return self.nominal.replace(**{n: float(getattr(self.nominal, n)) * math.exp(float(v))
+                                       for n, v in zip(NAMES, x)})
 
     def values(self, x) -> dict[str, float]:
-        m = self.motor(x)
-        return {"k3_n_per_m": float(m.k3_n_per_m), "mu": float(m.mu)}
+        return {n: float(getattr(self.nominal, n)) * math.exp(float(v)) for n, v in zip(NAMES, x)}
 
-    def x_of(self, k3_n_per_m: float, mu: float) -> np.ndarray:
-        return np.array([math.log(k3_n_per_m / self.nominal.k3_n_per_m),
-                         math.log(mu / self.nominal.mu)])
+    def x_of(self, values: dict[str, float]) -> np.ndarray:
+        """Coordinates of ``values`` (a name missing: the nominal)."""
+        return np.array([math.log(float(values.get(n, getattr(self.nominal, n)))
+                                  / float(getattr(self.nominal, n))) for n in NAMES])
 
+    @staticmethod
+    def node(x) -> tuple[int, ...]:
+        """The lattice node nearest ``x`` (integer multiples of :data:`LATTICE`)."""
+        return tuple(int(round(float(v) / LATTICE)) for v in x)
+
+    @staticmethod
+    def prior_information() -> np.ndarray:
+        return np.eye(len(NAMES)) / PRIOR_SIGMA ** 2
+
+    # simulation -------------------------------------------------------------------------------
     def velocities(self, settings: Settings, jobs: list[tuple[MotorParams, np.ndarray,
                                                                np.ndarray]],
-                   halves: bool = False) -> list[np.ndarray]:
+                   halves: bool = False, step_factor: float | None = None) -> list[np.ndarray]:
         """Model velocities (m/s) at ``settings`` for each job ``(motor, preload_n, load_n)``:
         every job of a drive in one batched run, the mover started at rest and driven
         ``settle_cycles`` (the protocol's ``settle_s``), then averaged over each point's window,
         as a point is measured. With ``halves``, after the jobs' velocities comes the first
         job's unsteadiness ``|v_first_half - v_second_half| / 2`` (m/s), the model's own
-        uncertainty (as the fit's, :mod:`labrig.fit.problem`)."""
+        uncertainty (as the fit's, :mod:`labrig.fit.problem`). ``step_factor``: the time
+        step's accuracy factor (None: the model's)."""
         s = settings
         keys = list(zip(s.frequency_hz, s.vpp_v, s.offset_v, s.direction, s.window_cycles))
         outs = [np.full(len(s), np.nan) for _ in range(len(jobs) + int(halves))]
@@ -132,154 +209,279 @@ class LoopModel:
             lo = np.maximum(np.concatenate([np.asarray(job[2], float)[rows] for job in jobs]),
                             0.0)
             drive = drive_for(key[0], key[1], key[2], int(key[3]))
-            period = 1.0 / drive.frequency_hz
-            half = max(1, int(key[4]) // 2)
-            kw = dict(preload_n=pre, load_n=lo, steps_per_cycle=self.steps_per_cycle)
-            state = simulate.initial_state_many(motors, drive, pre, lo, mover_velocity_m_s=0.0)
-            if self.settle_cycles:
-                state, _ = simulate.advance_many(motors, drive, state,
-                                                 self.settle_cycles * period, **kw)
-            xs = [state.mover_x_m.copy()]
-            for _ in range(2):
-                state, _ = simulate.advance_many(motors, drive, state, half * period, **kw)
-                xs.append(state.mover_x_m.copy())
-            v = (xs[2] - xs[0]) / (2 * half * period)
+            v, d = self._window(motors, drive, pre, lo, int(key[4]), rows.size,
+                                self.step_factor if step_factor is None else step_factor)
+            self.calls += 1
+            self.trajectories += len(motors)
             for k in range(len(jobs)):
                 outs[k][rows] = v[k * rows.size:(k + 1) * rows.size]
             if halves:
-                d = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (2 * half * period)
                 outs[-1][rows] = d[:rows.size]
         return outs
 
-    def linearise(self, x, settings: Settings, sigma_preload_n, sigma_load_n
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(v, J, dv/dF0, dv/dF_L, u)`` at ``x``: model velocities (m/s), ``J = dv/dx``
-        (m/s per unit ln), the slopes in preload and load (m/s per N) and the model's own
-        unsteadiness (m/s), one batched run per drive."""
-        s = settings
-        hp = FORCE_STEP_SIGMAS * np.maximum(np.asarray(sigma_preload_n, float), 1e-3)
-        hl = FORCE_STEP_SIGMAS * np.maximum(np.asarray(sigma_load_n, float), 1e-3)
+    def _window(self, motors: list[MotorParams], drive, pre: np.ndarray, lo: np.ndarray,
+                window: int, per_job: int, step_factor: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean velocity (m/s) over ``window`` cycles after ``settle_cycles`` from rest, and the
+        unsteadiness ``|v_first_half - v_second_half| / 2`` (m/s), of a batch of jobs of
+        ``per_job`` settings each: first over :data:`SHORT_WINDOW_CYCLES`, then the whole
+        window for the settings whose first job is not steady over it."""
+        period = 1.0 / drive.frequency_hz
+        spc = self.steps_per_cycle
+
+        def advance(ms: list[MotorParams], st: simulate.SimState, cycles: int,
+                    rows: slice | np.ndarray) -> simulate.SimState:
+            out, _ = simulate.advance_many(ms, drive, st, cycles * period, preload_n=pre[rows],
+                                           load_n=lo[rows], steps_per_cycle=spc,
+                                           step_factor=step_factor)
+            return out
+
+        every = slice(None)
+        state = simulate.initial_state_many(motors, drive, pre, lo, mover_velocity_m_s=0.0)
+        if self.settle_cycles:
+            state = advance(motors, state, self.settle_cycles, every)
+        x0 = state.mover_x_m.copy()
+        half = max(1, window // 2)
+        short = max(1, min(window, SHORT_WINDOW_CYCLES) // 2)
+        if short >= half:
+            short = half
+        xs = [x0]
+        for _ in range(2):
+            state = advance(motors, state, short, every)
+            xs.append(state.mover_x_m.copy())
+        v = (xs[2] - xs[0]) / (2 * short * period)
+        d = np.abs((xs[2] - xs[1]) - (xs[1] - xs[0])) / (2 * short * period)
+        if short == half:
+            return v, d
+        steady = d[:per_job] <= STEADY_REL * np.abs(v[:per_job])
+        idx = np.flatnonzero(~np.tile(steady, len(motors) // per_job))
+        if idx.size:
+            sub = simulate.SimState(
+                state.t_s, y1=state.y1[idx], y2=state.y2[idx], v1=state.v1[idx],
+                v2=state.v2[idx], tangential_force_n=state.tangential_force_n[idx],
+                mover_x_m=state.mover_x_m[idx], mover_v_m_s=state.mover_v_m_s[idx],
+                impact_steps_left=(None if state.impact_steps_left is None
+                                   else state.impact_steps_left[idx]))
+            ms = [motors[i] for i in idx]
+            sub = advance(ms, sub, half - 2 * short, idx)
+            mid = sub.mover_x_m.copy()
+            sub = advance(ms, sub, half, idx)
+            end = sub.mover_x_m
+            v[idx] = (end - x0[idx]) / (2 * half * period)
+            d[idx] = np.abs((end - mid) - (mid - x0[idx])) / (2 * half * period)
+        return v, d
+
+    def _simulate(self, s: Settings, x: np.ndarray, variants: str) -> list[np.ndarray]:
+        """``velocities`` of the jobs of ``variants``: ``"value"`` the motor at ``x``, the
+        preload stepped either side (and the load); ``"jacobian"`` the motor at ``x``, each
+        coordinate stepped, the preload stepped up (and the load)."""
+        pre, load = s.preload_n, s.load_n
+        if variants == "value":
+            base = self.motor(x)
+            down = np.minimum(PRELOAD_STEP_N, pre / 2)
+            jobs = [(base, pre, load), (base, pre + PRELOAD_STEP_N, load),
+                    (base, pre - down, load)]
+            if self.with_load:
+                jobs.append((base, pre, load + LOAD_STEP_N))
+            return self.velocities(s, jobs, halves=True)
         base = self.motor(x)
-        jobs = [(base, s.preload_n, s.load_n)]
-        for j in range(2):
-            xj = np.array(x, float)
+        jobs = [(base, pre, load)]
+        for j in range(len(NAMES)):
+            xj = x.copy()
             xj[j] += FD_STEP
-            jobs.append((self.motor(xj), s.preload_n, s.load_n))
-        jobs.append((base, s.preload_n + hp, s.load_n))
-        loaded = bool(np.any(s.load_n > 0) or np.any(np.asarray(sigma_load_n) > 0))
-        if loaded:
-            jobs.append((base, s.preload_n, s.load_n + hl))
-        out = self.velocities(s, jobs, halves=True)
-        v = out[0]
-        jac = np.column_stack([(out[1] - v) / FD_STEP, (out[2] - v) / FD_STEP])
-        dvdf = (out[3] - v) / hp
-        dvdl = (out[4] - v) / hl if loaded else np.zeros(len(s))
-        return v, jac, dvdf, dvdl, out[-1]
+            jobs.append((self.motor(xj), pre, load))
+        jobs.append((base, pre + PRELOAD_STEP_N, load))
+        if self.with_load:
+            jobs.append((base, pre, load + LOAD_STEP_N))
+        return self.velocities(s, jobs, halves=True, step_factor=JACOBIAN_STEP_FACTOR)
+
+    def _missing(self, tag: tuple, keys: list[tuple]) -> Settings | None:
+        missing = sorted({k for k in keys if (tag, k) not in self._rows})
+        if not missing:
+            return None
+        arr = np.array(missing, float)
+        return Settings(preload_n=arr[:, 0], load_n=arr[:, 1], direction=arr[:, 2],
+                        frequency_hz=arr[:, 3], vpp_v=arr[:, 4], offset_v=arr[:, 5],
+                        window_cycles=arr[:, 6].astype(int))
+
+    def table(self, node: tuple[int, ...], settings: Settings) -> np.ndarray:
+        """The linearisation at ``node`` of each setting, rows ``[v, dv/dx (one per
+        coordinate), dv/dF0, d2v/dF0^2, dv/dF_L, u]`` (m/s and per unit ln, N, N^2): ``v``,
+        the force slopes and ``u`` at the node, ``dv/dx`` at its coarse node
+        (:data:`JACOBIAN_LATTICE`); what was not simulated before in one batched run per
+        drive."""
+        keys = settings.keys()
+        x = np.asarray(node, float) * LATTICE
+        fine = ("value", node)
+        s = self._missing(fine, keys)
+        if s is not None:
+            out = self._simulate(s, x, "value")
+            v, up, dn = out[0], out[1], out[2]
+            down = np.minimum(PRELOAD_STEP_N, s.preload_n / 2)
+            rows = np.zeros((len(s), 5))
+            rows[:, 0] = v
+            rows[:, 1] = (up - dn) / (PRELOAD_STEP_N + down)
+            rows[:, 2] = 2 * ((up - v) / PRELOAD_STEP_N - (v - dn) / down) \
+                / (PRELOAD_STEP_N + down)
+            rows[:, 3] = (out[3] - v) / LOAD_STEP_N if self.with_load else 0.0
+            rows[:, 4] = out[-1]
+            for k, r in zip(s.keys(), rows):
+                self._rows[(fine, k)] = r
+        coarse = ("jacobian", self.coarse_node(node))
+        self._coarse_rows(coarse, keys)
+        t = np.zeros((len(keys), _ROW))
+        for i, k in enumerate(keys):
+            f = self._rows[(fine, k)]
+            t[i, _V] = f[0]
+            t[i, _J] = self._rows[(coarse, k)][_J]
+            t[i, _DF], t[i, _D2F], t[i, _DL], t[i, _U] = f[1:]
+        return t
 
     @staticmethod
-    def prior_information() -> np.ndarray:
-        return np.eye(2) / PRIOR_SIGMA ** 2
+    def coarse_node(node: tuple[int, ...]) -> tuple[int, ...]:
+        """The coarse node (multiples of :data:`JACOBIAN_LATTICE`) of a node."""
+        ratio = JACOBIAN_LATTICE / LATTICE
+        return tuple(int(round(v / ratio)) for v in node)
 
-    def scan_start(self, obs: Observations, n_k3: int = 5, n_mu: int = 4) -> np.ndarray:
-        """The best grid point (by a chi-squared with a 5 % floor on the errors) over the fit's physical
-        bounds of k3 and mu, the nominal included: the first fit's start."""
+    def _coarse_rows(self, tag: tuple, keys: list[tuple]) -> None:
+        s = self._missing(tag, keys)
+        if s is None:
+            return
+        x = np.asarray(tag[1], float) * JACOBIAN_LATTICE
+        out = self._simulate(s, x, "jacobian")
+        v = out[0]
+        rows = np.zeros((len(s), _ROW))
+        rows[:, _V] = v
+        rows[:, _J] = np.column_stack([(out[1 + j] - v) / FD_STEP for j in range(len(NAMES))])
+        rows[:, _DF] = (out[1 + len(NAMES)] - v) / PRELOAD_STEP_N
+        if self.with_load:
+            rows[:, _DL] = (out[2 + len(NAMES)] - v) / LOAD_STEP_N
+        rows[:, _U] = out[-1]
+        for k, r in zip(s.keys(), rows):
+            self._rows[(tag, k)] = r
+
+    def linearise(self, x, settings: Settings) -> tuple[np.ndarray, ...]:
+        """``(v, J, dv/dF0, dv/dF_L, u)`` for ``settings`` at the coarse node of ``x`` (the
+        design's linearisation: model velocities m/s, ``J = dv/dx`` per unit ln, slopes per
+        N, unsteadiness m/s)."""
+        tag = ("jacobian", self.coarse_node(self.node(x)))
+        keys = settings.keys()
+        self._coarse_rows(tag, keys)
+        t = np.array([self._rows[(tag, k)] for k in keys])
+        return t[:, _V], t[:, _J], t[:, _DF], t[:, _DL], t[:, _U]
+
+    # the fit ----------------------------------------------------------------------------------
+    def _linear(self, obs: Observations, x, free: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The data's linearisation at the node of ``x``: ``(w, r, J, cost)`` with ``r`` the
+        residuals (m/s) at ``x`` itself, ``w`` their weights (1/(m/s)^2), ``J`` per unit ln and
+        ``cost`` chi-squared plus the prior's; ``free``: 1 for a free coordinate, 0 for one
+        held (its column of ``J`` is 0)."""
+        x = np.asarray(x, float)
+        node = self.node(x)
+        t = self.table(node, obs.settings)
+        xn = np.asarray(node, float) * LATTICE
+        df, dl = obs.preload_offset_n, obs.load_offset_n
+        slope = t[:, _DF] + t[:, _D2F] * df
+        m = (t[:, _V] + t[:, _J] @ (x - xn) + t[:, _DF] * df + 0.5 * t[:, _D2F] * df ** 2
+             + t[:, _DL] * dl)
+        # the model's unsteadiness and the force readings' share are the same for every point
+        # of one setting: k points there weigh as their mean (the shared part not averaged)
+        shared = t[:, _U] ** 2 + (slope * obs.sigma_preload_n) ** 2 \
+            + (t[:, _DL] * obs.sigma_load_n) ** 2
+        var = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S) ** 2 \
+            + repeats(obs.settings) * shared
+        w, r, jac = _finite_rows(1.0 / var, obs.velocity_m_s - m, t[:, _J])
+        jac = jac * free
+        cost = float(np.sum(w * r * r) + x @ self.prior_information() @ x)
+        return w, r, jac, cost
+
+    def scan_start(self, obs: Observations, n_k3: int = 4, n_mu: int = 3) -> np.ndarray:
+        """The best grid point (by a chi-squared with a 5 % floor on the errors) of k3 and mu
+        over the fit's physical bounds, the nominal included, the nuisances at the nominal:
+        the first fit's start."""
         lo_k, hi_k = parameter("k3_n_per_m").bounds
         lo_m, hi_m = parameter("mu").bounds
         k3s = np.geomspace(max(lo_k, 1e8), min(hi_k, 2e10), n_k3)
         mus = np.geomspace(max(lo_m, 0.05), hi_m, n_mu)
-        grid = [np.zeros(2)] + [self.x_of(a, b) for a in k3s for b in mus]
+        grid = [np.zeros(len(NAMES))] + [self.x_of({"k3_n_per_m": a, "mu": b})
+                                         for a in k3s for b in mus]
         s = obs.settings
-        jobs = [(self.motor(x), s.preload_n, s.load_n) for x in grid]
-        outs = self.velocities(s, jobs)
+        pre = s.preload_n + obs.preload_offset_n
+        load = s.load_n + obs.load_offset_n
+        outs = self.velocities(s, [(self.motor(x), pre, load) for x in grid])
         sig = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S)
         # a 5 % floor of the measured speeds, so the cost falls smoothly towards the answer
         tol = np.hypot(sig, 0.05 * np.sqrt(np.mean(obs.velocity_m_s ** 2)))
-        cost = [float(np.sum(((obs.velocity_m_s - v) / tol) ** 2) + x @ x / PRIOR_SIGMA ** 2)
+        cost = [float(np.nansum(((obs.velocity_m_s - v) / tol) ** 2) + x @ x / PRIOR_SIGMA ** 2)
                 for v, x in zip(outs, grid)]
         return np.array(grid[int(np.argmin(cost))])
 
-    def warm_step(self, obs: Observations, x0, candidates: Settings, sigma_preload_n,
-                  sigma_load_n) -> tuple[Estimate, tuple[np.ndarray, ...]]:
-        """One Gauss-Newton step from the warm start ``x0`` with the candidates linearised in
-        the same batched runs as the data: ``(estimate, (J, dv/dF0, dv/dF_L, u))`` of the
-        candidates at ``x0``. The estimate's covariance is the data's at ``x0`` (scaled by
-        the linearised reduced chi-squared when above 1)."""
-        n = len(obs.settings)
-        both = Settings(*(np.concatenate([getattr(obs.settings, f), getattr(candidates, f)])
-                          for f in Settings.__dataclass_fields__))
-        v, jac, dvdf, dvdl, unsteady = self.linearise(
-            x0, both, np.concatenate([obs.sigma_preload_n, sigma_preload_n]),
-            np.concatenate([obs.sigma_load_n, sigma_load_n]))
-        x0 = np.asarray(x0, float)
-        d = slice(0, n)
-        var = (np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S) ** 2 + unsteady[d] ** 2
-               + (dvdf[d] * obs.sigma_preload_n) ** 2 + (dvdl[d] * obs.sigma_load_n) ** 2)
-        w = 1.0 / var
-        r = obs.velocity_m_s - v[d]
-        w, r, jd = _finite_rows(w, r, jac[d])
+    def _levenberg_marquardt(self, obs: Observations, x, free: np.ndarray
+                             ) -> tuple[np.ndarray, ...]:
+        """Levenberg-Marquardt over the ``free`` coordinates from ``x``: ``(x, w, r, J,
+        free)`` at the end."""
         prior = self.prior_information()
-        info = jd.T @ (w[:, None] * jd) + prior
-        step = np.linalg.solve(info, jd.T @ (w * r) - prior @ x0)
-        step = np.clip(x0 + np.clip(step, -1.0, 1.0), self.lo, self.hi) - x0
-        r1 = r - jd @ step
-        chi2 = float(np.sum(w * r1 * r1))
-        cov = np.linalg.inv(info)
-        red = chi2 / (n - 2) if n > 2 else 1.0
-        if red > 1.0:
-            cov = cov * red
-        x1 = x0 + step
-        est = Estimate(x=x1, values=self.values(x1), covariance=cov,
-                       information=np.linalg.inv(cov), chi2=chi2, n=n)
-        c = slice(n, None)
-        return est, (jac[c], dvdf[c], dvdl[c], unsteady[c])
-
-    def fit(self, obs: Observations, x0=None, *, max_iterations: int = 8,
-            tolerance: float = 2e-3) -> Estimate:
-        """Weighted Gauss-Newton from ``x0`` (None: :meth:`scan_start`), step halving when the
-        chi-squared rises; the covariance scaled by the reduced chi-squared when above 1."""
-        if x0 is None:
-            x = self.scan_start(obs)
-        else:
-            x = np.asarray(x0, float).copy()
-            max_iterations = min(max_iterations, 3)  # warm: a step or two from the last estimate
-        prior = self.prior_information()
-        best: tuple[float, np.ndarray, np.ndarray, float] | None = None
-        step = np.zeros(2)
-        for _ in range(max_iterations):
-            v, jac, dvdf, dvdl, unsteady = self.linearise(x, obs.settings, obs.sigma_preload_n,
-                                                          obs.sigma_load_n)
-            var = (np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S) ** 2 + unsteady ** 2
-                   + (dvdf * obs.sigma_preload_n) ** 2 + (dvdl * obs.sigma_load_n) ** 2)
-            w = 1.0 / var
-            r = obs.velocity_m_s - v
-            w, r, jac = _finite_rows(w, r, jac)
-            chi2 = float(np.sum(w * r * r))
-            cost = chi2 + float(x @ prior @ x)
-            if best is not None and cost > best[0] * (1 + 1e-9) + 1e-12:
-                step = step / 2.0  # back to halfway
-                x = best[1] + step
-                if np.max(np.abs(step)) < tolerance / 4:
-                    x = best[1]
-                    break
-                continue
+        w, r, jac, cost = self._linear(obs, x, free)
+        lam = 1e-3
+        for _ in range(MAX_STEPS):
             info = jac.T @ (w[:, None] * jac) + prior
-            best = (cost, x.copy(), info, chi2)
-            grad = jac.T @ (w * r) - prior @ x
-            step = np.linalg.solve(info, grad)
-            step = np.clip(step, -1.0, 1.0)  # at most a factor e per iteration
-            step = np.clip(x + step, self.lo, self.hi) - x
-            if np.max(np.abs(step)) < tolerance:
-                break
-            x = x + step
-        assert best is not None
-        _, xb, info, chi2b = best
+            grad = jac.T @ (w * r) - prior @ x * free
+            step = np.linalg.solve(info + lam * np.diag(np.diag(info)), grad)
+            x_new = np.clip(x + np.clip(step, -1.0, 1.0), self.lo, self.hi)
+            trial = self._linear(obs, x_new, free)
+            if trial[3] <= cost:
+                moved = float(np.max(np.abs(x_new - x)))
+                x, (w, r, jac, cost) = x_new, trial
+                lam = max(lam / 4.0, 1e-6)
+                if moved < LATTICE / 10:
+                    break
+            else:
+                lam *= 8.0
+                if lam > 1e6:
+                    break
+        return x, w, r, jac, free
+
+    def fit(self, obs: Observations, x0=None) -> Estimate:
+        """Levenberg-Marquardt from ``x0`` (None: :meth:`scan_start`; with fewer than
+        ``len(NAMES) + HOLD_NUISANCES_BELOW`` points the nuisances held at the nominal, their
+        covariance the prior's) on the lattice's
+        linearisations: a step is kept when the cost at its own node falls; ends when a kept
+        step is below a tenth of the lattice spacing (at most :data:`MAX_STEPS` trials). The
+        covariance is the data's at the end, scaled by the reduced chi-squared when above
+        1."""
+        free = np.ones(len(NAMES))
+        held = len(obs.settings) < len(NAMES) + HOLD_NUISANCES_BELOW
+        if x0 is None or held:
+            # the scan's start, or too few points to say anything on the nuisances: k3 and mu
+            # first, the nuisances at the nominal
+            free[len(TARGETS):] = 0.0
+        x = self.scan_start(obs) if x0 is None else np.clip(np.asarray(x0, float), self.lo,
+                                                               self.hi)
+        if held:
+            x[len(TARGETS):] = 0.0
+        x, w, r, jac, free = self._levenberg_marquardt(obs, x, free)
+        if x0 is None and not held:
+            x, w, r, jac, free = self._levenberg_marquardt(obs, x, np.ones(len(NAMES)))
         n = len(obs.settings)
+        info = jac.T @ (w[:, None] * jac) + self.prior_information()
+        chi2 = float(np.sum(w * r * r))
         cov = np.linalg.inv(info)
-        red = chi2b / (n - 2) if n > 2 else 1.0
+        dof = n - int(free.sum())
+        red = chi2 / dof if dof > 0 else 1.0
         if red > 1.0:
             cov = cov * red
-        return Estimate(x=xb, values=self.values(xb), covariance=cov,
-                        information=np.linalg.inv(cov), chi2=float(chi2b), n=n)
+        return Estimate(x=x, values=self.values(x), covariance=cov,
+                        information=np.linalg.inv(cov), chi2=chi2, n=n)
+
+
+def repeats(settings: Settings, among: Settings | None = None) -> np.ndarray:
+    """Per setting of ``settings``, the points at the same setting in ``among`` (default
+    ``settings`` itself, the point counted)."""
+    counts: dict[tuple, int] = {}
+    for k in (settings if among is None else among).keys():
+        counts[k] = counts.get(k, 0) + 1
+    return np.array([counts.get(k, 0) for k in settings.keys()], float)
 
 
 def _finite_rows(w: np.ndarray, r: np.ndarray, jac: np.ndarray
