@@ -3,8 +3,7 @@ docs/adaptive.md) needs of it, declared on the class as ``adaptive``."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 __all__ = ["AdaptiveSpec"]
 
@@ -12,14 +11,13 @@ __all__ = ["AdaptiveSpec"]
 @dataclass(frozen=True)
 class AdaptiveSpec:
     """``setting``: the step key of the manual setting the loop chooses, a model input
-    (``preload_n`` or ``load_n``, N; None: the loop does not drive this protocol, it only
-    names it in ``helps``); ``target``: the column recording that setting's target;
+    (``preload_n`` or ``load_n``, N); ``target``: the column recording that setting's target;
     ``allowed``: the protocol's method giving the values its range allows (N, ascending);
     ``directions``: the protocol's method giving the directions measured at each (None: one,
     the sign of ``phase_deg``); ``change_cost``: the adaptive option (s) of the bench-time
-    model that a change of the setting costs; ``max_points``: the default point limit;
-    ``helps``: fit parameter -> how this protocol's runs inform it (the loop names it when a
-    target is not reachable from another protocol's points)."""
+    model that a change of the setting costs; ``max_points``: the default point limit. What
+    a protocol's runs inform is its ``adds_to_fit`` (:class:`labrig.runner.protocol.FitInformation`),
+    which the loop names when a target is not reachable from another protocol's points."""
 
     setting: str | None = None
     target: str | None = None
@@ -27,4 +25,3 @@ class AdaptiveSpec:
     directions: str | None = None
     change_cost: str = ""
     max_points: int = 24
-    helps: Mapping[str, str] = field(default_factory=dict)

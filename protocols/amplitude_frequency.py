@@ -25,7 +25,6 @@ from labrig.plotspec import ModelCurves, PlotSpec
 from labrig.runner.protocol import (FitInformation, ImportSpec, Param, Point, Protocol,
                                     ReportFigure, register_protocol)
 from labrig.protocols import _drive
-from labrig.protocols._adaptive import AdaptiveSpec
 from labrig.protocols._measure import mean_force
 
 if TYPE_CHECKING:
@@ -61,9 +60,6 @@ class AmplitudeFrequency(_drive.FrequencySweep, Protocol):
     model_curves: ClassVar[ModelCurves | None] = ModelCurves(
         "amplitude_frequency", tables="labrig.physics.summary:foot_amplitude_tables",
         draw="labrig.report.model_curves:draw_foot_amplitude")
-    adaptive: ClassVar[AdaptiveSpec | None] = AdaptiveSpec(
-        helps={"k3_n_per_m": "the foot amplitude vs frequency separates k3 from the force "
-                             "amplitude"})
     params: ClassVar[tuple[Param, ...]] = (
         *_drive.frequency_sweep(500.0, 5000.0, 30),
         Param("spacing", "log", "", "frequency steps", choices=("log", "linear")),

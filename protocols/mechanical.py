@@ -57,8 +57,7 @@ class Mechanical(Protocol):
         draw="labrig.report.model_curves:draw_thrust_velocity")
     adaptive: ClassVar[AdaptiveSpec | None] = AdaptiveSpec(
         setting="load_n", target="load_target_n", allowed="loads_n",
-        change_cost="adaptive_load_change_s", max_points=12,
-        helps={"mu": "speed vs load at one preload"})
+        change_cost="adaptive_load_change_s", max_points=12)
     params: ClassVar[tuple[Param, ...]] = (
         _drive.PRELOAD,
         Param("load_step_n", 0.05, "N", "load increment", 0.001, 10.0),

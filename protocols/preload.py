@@ -32,8 +32,8 @@ class PreloadSpeed(Protocol):
     campaign_order: ClassVar[int | None] = 20
     fit_role: ClassVar[str | None] = "velocity"
     adds_to_fit: ClassVar[FitInformation | None] = FitInformation(
-        ("k3_n_per_m",), "the speed's preload dependence carries k3 through the contact-force "
-        "amplitude")
+        ("k3_n_per_m", "mu"), "the speed's preload dependence carries k3 through the "
+        "contact-force amplitude, and mu where the contact is full")
     imports: ClassVar[ImportSpec | None] = ImportSpec(
         measured=("velocity_m_s", "velocity_sigma_m_s"), conditions=_drive.IMPORT_CONDITIONS,
         key=(("preload_target_n", "preload_n"), ("direction",)), defaults={"direction": 1.0},
@@ -55,9 +55,7 @@ class PreloadSpeed(Protocol):
         draw="labrig.report.model_curves:draw_speed_preload")
     adaptive: ClassVar[AdaptiveSpec | None] = AdaptiveSpec(
         setting="preload_n", target="preload_target_n", allowed="preloads_n",
-        directions="directions", change_cost="adaptive_preload_change_s", max_points=24,
-        helps={"k3_n_per_m": "reaching below the contact-force amplitude (contact loss)",
-               "mu": "in full contact"})
+        directions="directions", change_cost="adaptive_preload_change_s", max_points=24)
     params: ClassVar[tuple[Param, ...]] = (
         Param("preload_start_n", 1.0, "N", "first preload", 0.1, 20.0),
         Param("preload_stop_n", 12.0, "N", "last preload", 0.1, 20.0),

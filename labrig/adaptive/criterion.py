@@ -21,16 +21,15 @@ import numpy as np
 __all__ = ["gains", "best_reachable_sigma", "helping_runs"]
 
 def helping_runs(name: str, run_kind: str) -> str:
-    """The protocols other than ``run_kind`` whose adaptive declaration (``helps``) says they
+    """The protocols other than ``run_kind`` whose ``adds_to_fit`` declaration says their runs
     inform ``name``, as a phrase."""
-    from labrig.protocols._adaptive import AdaptiveSpec
     from labrig.runner.protocol import registered_protocols
 
     runs = []
     for p, cls in registered_protocols().items():
-        spec = getattr(cls, "adaptive", None)
-        if isinstance(spec, AdaptiveSpec) and name in spec.helps and p != run_kind:
-            runs.append(f"{'an' if p[0] in 'aeiou' else 'a'} {p} run ({spec.helps[name]})")
+        adds = cls.adds_to_fit
+        if adds is not None and name in adds.informs and p != run_kind:
+            runs.append(f"{'an' if p[0] in 'aeiou' else 'a'} {p} run ({adds.why})")
     return " or ".join(runs) if runs else "another kind of run"
 
 
