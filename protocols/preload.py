@@ -14,10 +14,9 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from labrig.plotspec import ModelCurves, PlotSpec
-from labrig.runner.protocol import (FitInformation, ImportSpec, Param, Point, PointTable,
-                                    Protocol, ReportFigure, register_protocol)
+from labrig.runner.protocol import (AdaptiveSpec, FitInformation, ImportSpec, Param, Point,
+                                    PointTable, Protocol, ReportFigure, register_protocol)
 from labrig.protocols import _drive
-from labrig.protocols._adaptive import AdaptiveSpec
 from labrig.protocols._measure import encoder_velocity, mean_force
 
 if TYPE_CHECKING:

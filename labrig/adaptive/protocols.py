@@ -1,5 +1,5 @@
 """Adaptive variants of the protocols that declare one (``adaptive``, a
-:class:`labrig.protocols._adaptive.AdaptiveSpec` with a ``setting``; docs/adaptive.md).
+:class:`labrig.runner.protocol.AdaptiveSpec` with a ``setting``; docs/adaptive.md).
 
 A variant is its base protocol (same ``name``, steps, columns and fit role, so the fit, the
 report and ``labrig show`` read its runs as the base protocol's) with the ``adaptive_*``
@@ -25,8 +25,8 @@ from labrig.adaptive.loop import DECISION_COLUMNS, Decision, bench_cost_s, decid
 from labrig.adaptive.options import ADAPTIVE_PARAMS, AdaptiveOptions
 from labrig.bench.config import section_defaults
 from labrig.physics.params import load_motor
-from labrig.protocols._adaptive import AdaptiveSpec
-from labrig.runner.protocol import Param, Point, PointTable, Protocol, registered_protocols
+from labrig.runner.protocol import (AdaptiveSpec, Param, Point, PointTable, Protocol,
+                                    registered_protocols)
 
 __all__ = ["adaptive_class", "adaptive_spec", "is_adaptive", "ADAPTIVE_PROTOCOLS"]
 
@@ -47,8 +47,7 @@ def _rounding_n() -> float:
 
 def adaptive_spec(cls: type[Protocol]) -> AdaptiveSpec | None:
     """The protocol class's adaptive declaration (None: it has none)."""
-    spec = getattr(cls, "adaptive", None)
-    return spec if isinstance(spec, AdaptiveSpec) else None
+    return cls.adaptive
 
 
 class _Adaptive(Protocol):

@@ -143,6 +143,26 @@ class FitInformation:
 
 
 @dataclass(frozen=True)
+class AdaptiveSpec:
+    """A protocol's adaptive declaration (``Protocol.adaptive``, read by :mod:`labrig.adaptive`,
+    docs/adaptive.md). ``setting``: the step key of the manual setting the loop chooses, a model input
+    (``preload_n`` or ``load_n``, N); ``target``: the column recording that setting's target;
+    ``allowed``: the protocol's method giving the values its range allows (N, ascending);
+    ``directions``: the protocol's method giving the directions measured at each (None: one,
+    the sign of ``phase_deg``); ``change_cost``: the adaptive option (s) of the bench-time
+    model that a change of the setting costs; ``max_points``: the default point limit. What
+    a protocol's runs inform is its ``adds_to_fit`` (:class:`FitInformation`),
+    which the loop names when a target is not reachable from another protocol's points."""
+
+    setting: str | None = None
+    target: str | None = None
+    allowed: str | None = None
+    directions: str | None = None
+    change_cost: str = ""
+    max_points: int = 24
+
+
+@dataclass(frozen=True)
 class ReportFigure:
     """A protocol's figure in the report: ``label`` (e.g. ``"Fig. 18: no-load speed vs
     preload"``), ``draw`` the drawer ``draw(run, view, model_label, flags, path) -> path`` and
@@ -279,7 +299,8 @@ class Protocol:
     ``model_curves`` (:class:`labrig.plotspec.ModelCurves`: its tables and figure in
     ``labrig model curves``; None: none), ``adds_to_fit`` (:class:`FitInformation`: what its run
     adds to a fit, the advice when the fit lacks it; None: nothing to advise; needs a
-    ``fit_role``).
+    ``fit_role``), ``adaptive`` (:class:`AdaptiveSpec`: the setting ``--adaptive`` chooses and
+    its bench-time cost; None: the protocol has no adaptive variant).
     """
 
     name: ClassVar[str] = "protocol"
@@ -297,6 +318,7 @@ class Protocol:
     synthetic: ClassVar[str | None] = None
     model_curves: ClassVar[ModelCurves | None] = None
     adds_to_fit: ClassVar[FitInformation | None] = None
+    adaptive: ClassVar[AdaptiveSpec | None] = None
 
     values: dict[str, Any] = field(default_factory=dict)
 
