@@ -22,6 +22,8 @@ from labrig.fit.model import drive_for
 from labrig.fit.parameters import PARAMETERS, term_names
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics import simulate
+from labrig.physics.kinematics import StackDrive
+from labrig.physics.longitudinal import contact_force_amplitude_n
 from labrig.physics.params import load_motor
 
 PAPER = load_motor("paper")
@@ -111,6 +113,36 @@ def test_the_ladder_adds_no_term_the_bench_lacks(tmp_path):
     for n in ("k3_n_per_m", "mu"):
         p = result.parameters[n]
         assert abs(p.value - p.truth) < 2.0 * p.std_error, (n, p.value, p.truth, p.std_error)
+
+
+@pytest.mark.timeout(1200)
+def test_a_drive_end_mass_off_nominal_widens_the_errors_instead_of_biasing_them(tmp_path):
+    """lhs-03 of benchmarks/bench_fit_recovery.py: m1 3.3 g where the fit holds the paper's
+    10 g. Before the mass was probed, k3 came out identified 5.1 sigma and the force gain 8.9
+    sigma from the truth (k3 and the force gain mimic the lighter foot). Now no parameter is
+    identified more than 3 sigma off (k3 within 2), the force gain's verdict names the mass,
+    and the probe at 3 g moves k3 and the force gain towards the truth."""
+    path = tmp_path / "light-foot.h5"
+    truth = PAPER.replace(k3_n_per_m=4.787e8, mu=0.5031, gamma=1.973, force_gain_n_per_v=0.07424,
+                          rail_friction_n=0.0597, m1_kg=0.00332)
+    df = contact_force_amplitude_n(truth, StackDrive.symmetric(2500, 100, 50))
+    write_synthetic_campaign(path, truth, SyntheticCampaign(
+        mechanical_preload_n=round(max(1.2 * df, 2.0), 1), measure_cycles=100), seed=11)
+    result = fit_archive(path, motor="paper", write=False, allow_poor=True)
+    assert "m1_kg" not in result.parameters  # held, never fitted nor reported as a row
+    for n, p in result.parameters.items():
+        if p.identified and p.truth is not None and p.role != "held":
+            assert abs(p.value - p.truth) <= 3.0 * p.std_error, (n, p.value, p.truth,
+                                                                  p.std_error)
+    k3 = result.parameters["k3_n_per_m"]
+    assert abs(k3.value - k3.truth) <= 2.0 * k3.std_error, (k3.value, k3.std_error)
+    gain = result.parameters["force_gain_n_per_v"]
+    assert not gain.identified and "m1_kg free as well" in gain.verdict, gain.verdict
+    probe = min(result.info["held_probes"], key=lambda q: q["value"])
+    assert probe["name"] == "m1_kg" and probe["value"] == pytest.approx(0.003)
+    for n in ("k3_n_per_m", "force_gain_n_per_v"):
+        p = result.parameters[n]
+        assert abs(probe["estimate"][n] - p.truth) < abs(p.value - p.truth), (n, probe)
 
 
 @pytest.mark.timeout(1200)
