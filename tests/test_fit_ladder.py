@@ -190,3 +190,29 @@ def test_fit_options_on_the_command_line_are_checked_before_any_work(tmp_path):
     assert done.returncode == 2
     assert json.loads(done.stdout) == {"error": f"no archive at {tmp_path / 'none.h5'}",
                                        "exit_status": 2}
+
+
+def test_a_trajectory_run_once_is_taken_from_the_cache_bit_for_bit():
+    """VelocityGroups remembers each trajectory (motor, row, preload, load, settings): asked
+    again, alone or in another batch, it returns the same numbers without simulating."""
+    import pandas as pd
+    from labrig.fit.model import SimSettings, VelocityGroups
+
+    table = pd.DataFrame({"frequency_hz": 2500.0, "vpp_v": 100.0, "offset_v": 50.0,
+                          "direction": 1, "preload_n": [3.0, 5.0, 8.0], "load_n": 0.0,
+                          "velocity_m_s": 2e-3, "window_cycles": 10})
+    settings = SimSettings((10,), None, 200)
+    other = PAPER.replace(k3_n_per_m=1e9)
+    groups = VelocityGroups(table)
+    both = groups.velocities_many([PAPER, other], settings)
+    n = groups.trajectories
+    assert n == 6
+    again = groups.velocities(other, settings, rows=np.array([0, 2]))[0]
+    assert groups.trajectories == n  # nothing simulated
+    fresh = VelocityGroups(table).velocities(other, settings, rows=np.array([0, 2]))[0]
+    assert np.array_equal(again[[0, 2]], fresh[[0, 2]]) and np.isnan(again[1])
+    assert np.array_equal(again[[0, 2]], both[1][[0, 2]])
+    # another preload is another trajectory
+    groups.velocities(other, settings, variants=[(table["preload_n"].to_numpy() + 0.1,
+                                                  table["load_n"].to_numpy())])
+    assert groups.trajectories == n + 3
