@@ -119,9 +119,10 @@ def test_the_ladder_adds_no_term_the_bench_lacks(tmp_path):
 def test_a_drive_end_mass_off_nominal_widens_the_errors_instead_of_biasing_them(tmp_path):
     """lhs-03 of benchmarks/bench_fit_recovery.py: m1 3.3 g where the fit holds the paper's
     10 g. Before the mass was probed, k3 came out identified 5.1 sigma and the force gain 8.9
-    sigma from the truth (k3 and the force gain mimic the lighter foot). Now no parameter is
-    identified more than 3 sigma off (k3 within 2), the force gain's verdict names the mass,
-    and the probe at 3 g moves k3 and the force gain towards the truth."""
+    sigma from the truth (k3 and the force gain mimic the lighter foot), their errors being
+    those with m1 known. Now their errors include what moving m1 changes (more than twice the
+    errors with m1 held), no parameter is identified more than 3 sigma off, and the probe at
+    3 g moves k3 and the force gain towards the truth."""
     path = tmp_path / "light-foot.h5"
     truth = PAPER.replace(k3_n_per_m=4.787e8, mu=0.5031, gamma=1.973, force_gain_n_per_v=0.07424,
                           rail_friction_n=0.0597, m1_kg=0.00332)
@@ -134,10 +135,10 @@ def test_a_drive_end_mass_off_nominal_widens_the_errors_instead_of_biasing_them(
         if p.identified and p.truth is not None and p.role != "held":
             assert abs(p.value - p.truth) <= 3.0 * p.std_error, (n, p.value, p.truth,
                                                                   p.std_error)
-    k3 = result.parameters["k3_n_per_m"]
-    assert abs(k3.value - k3.truth) <= 2.0 * k3.std_error, (k3.value, k3.std_error)
-    gain = result.parameters["force_gain_n_per_v"]
-    assert not gain.identified and "m1_kg free as well" in gain.verdict, gain.verdict
+    held_m1 = np.sqrt(np.diag(np.asarray(result.info["covariance"], float)))  # m1 known
+    for n in ("k3_n_per_m", "force_gain_n_per_v"):
+        i = result.names.index(n)
+        assert result.parameters[n].std_error > 2.0 * held_m1[i], (n, held_m1[i])
     probe = min(result.info["held_probes"], key=lambda q: q["value"])
     assert probe["name"] == "m1_kg" and probe["value"] == pytest.approx(0.003)
     for n in ("k3_n_per_m", "force_gain_n_per_v"):
