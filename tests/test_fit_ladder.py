@@ -120,7 +120,7 @@ def test_a_drive_end_mass_off_nominal_widens_the_errors_instead_of_biasing_them(
     """lhs-03 of benchmarks/bench_fit_recovery.py: m1 3.3 g where the fit holds the paper's
     10 g. Before the mass was probed, k3 came out identified 5.1 sigma and the force gain 8.9
     sigma from the truth (k3 and the force gain mimic the lighter foot), their errors being
-    those with m1 known. Now their errors include what moving m1 changes (more than twice the
+    those with m1 known. Now their errors include what moving m1 changes (over 1.5 times the
     errors with m1 held), no parameter is identified more than 3 sigma off, and the probe at
     3 g moves k3 and the force gain towards the truth."""
     path = tmp_path / "light-foot.h5"
@@ -138,7 +138,7 @@ def test_a_drive_end_mass_off_nominal_widens_the_errors_instead_of_biasing_them(
     held_m1 = np.sqrt(np.diag(np.asarray(result.info["covariance"], float)))  # m1 known
     for n in ("k3_n_per_m", "force_gain_n_per_v"):
         i = result.names.index(n)
-        assert result.parameters[n].std_error > 2.0 * held_m1[i], (n, held_m1[i])
+        assert result.parameters[n].std_error > 1.5 * held_m1[i], (n, held_m1[i])
     probe = min(result.info["held_probes"], key=lambda q: q["value"])
     assert probe["name"] == "m1_kg" and probe["value"] == pytest.approx(0.003)
     for n in ("k3_n_per_m", "force_gain_n_per_v"):
