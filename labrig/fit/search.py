@@ -7,7 +7,7 @@ boundary lies above every preload, it keeps a handful of points and stops there.
 
 1. candidates: a scrambled Sobol sequence (``scipy.stats.qmc``) over the searched coordinates
    (the rows of :data:`labrig.fit.parameters.PARAMETERS` with ``search=True`` that are free:
-   k3 1e8-1e11 N/m and mu 0.05-0.8 on log scales; gamma, a decade either side of nominal, is
+   k3 1e8-2e10 N/m and mu 0.05-0.8 on log scales; gamma, a decade either side of nominal, is
    profiled instead, item 2), plus the nominal motor; then short soft-L1 least-squares runs
    (multi-start) over all of them from the best few distinct candidates; the lowest cost of
    all wins;
@@ -19,13 +19,15 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    Sobol set covers the k3-mu plane only (``FitOptions.search_points``, default 32: as dense
    per coordinate as 180 points over all three);
 3. every velocity point is simulated at every candidate (the time-domain model covers contact
-   loss, so which points separate follows each candidate's own parameters). The cost is a
-   chi-squared whose velocity tolerance has a floor, ``sigma_v + 2 % |v| + SCAN_FLOOR v_rms``
-   (``v_rms`` the rms measured velocity): with the measurement errors alone (a few um/s against
-   mm/s) every candidate off the truth's narrow valley misses every point by hundreds of sigma,
-   and a cost truncated per point is flat there; the floored cost falls smoothly towards the
-   valley. The amplitude points keep their own errors, each
-   squared residual truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
+   loss, so which points separate follows each candidate's own parameters). The cost is the
+   velocities' ``-2 ln L`` (:func:`_scan_cost`) with the statistical tolerance of each point
+   (:func:`scan_tolerance_m_s`): the reading error, the load cell's preload (and load) error
+   through the nominal motor's slope ``dv/dF0`` (effective variance, as in the local passes,
+   :mod:`labrig.fit.problem`, but diagonal), ``SCAN_MODEL_REL`` of the speed for the scan's
+   short, coarse simulation, and the candidate's own unsteadiness over its window in
+   quadrature, whose ``ln`` variance term keeps a chaotic candidate from gaining by it (no
+   floor: docs/fitting.md). The amplitude points keep their own errors, each squared residual
+   truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
    weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
 4. a candidate from which the local fit could not start (more than ``MAX_LEFT_OUT_FRACTION``
    of the points in contact loss, or too few velocity points left) ranks after every other:
@@ -56,14 +58,15 @@ from labrig.fit.problem import amplitude_contact_force_n, amplitude_selection, \
 from labrig.fit.verdicts import MAX_LEFT_OUT_FRACTION
 
 __all__ = ["global_search", "profile_foot_gain", "candidate_costs", "refine_candidate", "scan_tolerance_m_s",
-           "SEARCH_CAP", "SCAN_FLOOR", "SCAN_STEP_FACTOR"]
+           "nominal_slopes", "SEARCH_CAP", "SCAN_MODEL_REL", "SCAN_STEP_FACTOR"]
 
 log = logging.getLogger("labrig.fit")
 
 #: truncation of an amplitude point's squared residual in the scan (5 sigma)
 SEARCH_CAP = 25.0
-#: floor of the scan's velocity tolerance, as a fraction of the rms measured velocity
-SCAN_FLOOR = 0.05
+#: relative error of the scan's model (short windows, coarse step) against the local passes'
+#: (measured <= 1 % on the nominal motor's preload curve): part of the scan's velocity tolerance
+SCAN_MODEL_REL = 0.02
 #: accuracy factor of the scan's time step (``step_factor / w_max``, :mod:`labrig.physics.simulate`;
 #: 0.3 elsewhere): velocity Verlet is stable below 2, and the scan only ranks candidates
 SCAN_STEP_FACTOR = 1.0
@@ -75,12 +78,54 @@ LATERAL_ROUNDS = 2
 LATERAL_KEEP = 8
 
 
-def scan_tolerance_m_s(data: FitData) -> np.ndarray:
-    """Velocity tolerance (m/s) of the global stage per point: ``sigma_v + 2 % |v| + SCAN_FLOOR
-    v_rms`` (module docstring, item 3)."""
-    v = data.velocity["velocity_m_s"].to_numpy(float)
-    rms = float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0
-    return data.velocity["sigma_m_s"].to_numpy(float) + 0.02 * np.abs(v) + SCAN_FLOOR * rms
+def scan_tolerance_m_s(data: FitData, slopes: tuple[np.ndarray, np.ndarray] | None = None
+                       ) -> np.ndarray:
+    """Data part of the global stage's velocity tolerance (m/s) per point (module docstring,
+    item 3): ``sqrt(sigma_v^2 + (dv/dF0 sigma_F)^2 + (dv/dF_L sigma_L)^2 + (SCAN_MODEL_REL
+    v)^2)``; ``slopes``: ``(dv/dF0, dv/dF_L)`` (m/s per N, :func:`nominal_slopes`), None for
+    the bare reading errors."""
+    vt = data.velocity
+    v = vt["velocity_m_s"].to_numpy(float)
+    var = vt["sigma_m_s"].to_numpy(float) ** 2 + (SCAN_MODEL_REL * v) ** 2
+    if slopes is not None:
+        var = var + (np.nan_to_num(slopes[0]) * vt["sigma_preload_n"].to_numpy(float)) ** 2 \
+            + (np.nan_to_num(slopes[1]) * vt["sigma_load_n"].to_numpy(float)) ** 2
+    return np.sqrt(var)
+
+
+def nominal_slopes(par: Parametrisation, data: FitData, u: np.ndarray, settle_cycles: int,
+                   measure_cycles: int, steps_per_cycle: int
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``(dv/dF0, dv/dF_L)`` (m/s per N) of the model at ``u`` (the nominal motor) per
+    velocity point: central differences of +-2 reading sigmas, as the local passes'
+    (:class:`labrig.fit.problem.Problem`), with the scan's short simulations; one batched run
+    of four variants per drive group."""
+    vt = data.velocity
+    groups = VelocityGroups(vt)
+    pre, load = groups.preload_n, groups.load_n
+    hp = 2.0 * vt["sigma_preload_n"].to_numpy(float)
+    hl = 2.0 * vt["sigma_load_n"].to_numpy(float)
+    lo_p = np.maximum(pre - hp, 0.0)
+    st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
+    short = min([measure_cycles, *groups.windows])
+    outs = groups.velocities(par.motor(u), st, [(lo_p, load), (pre + hp, load),
+                                                (pre, load - hl), (pre, load + hl)],
+                             measure_cycles=short, step_factor=SCAN_STEP_FACTOR)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dvdf = (outs[1] - outs[0]) / (pre + hp - lo_p)
+        dvdl = np.where(hl > 0, (outs[3] - outs[2]) / np.where(hl > 0, 2 * hl, 1.0), 0.0)
+    return np.nan_to_num(dvdf), np.nan_to_num(dvdl)
+
+
+def _scan_cost(v_data: np.ndarray, v_model: np.ndarray, unsteady: np.ndarray,
+               tol: np.ndarray) -> float:
+    """Velocity part of the scan cost: ``-2 ln L`` of independent normal errors with variance
+    ``tol^2 + unsteady^2`` (the data's and the candidate's own unsteadiness over its short
+    window), up to a constant: ``sum r^2 / var + ln(var / tol^2)``. The log term is what a
+    candidate pays for an error of its own making, so a chaotic candidate gains nothing by
+    widening its own errors."""
+    var = tol ** 2 + np.nan_to_num(unsteady) ** 2
+    return float(np.sum((v_data - v_model) ** 2 / var + np.log(var / tol ** 2)))
 
 
 def _profile_foot_gain(par: Parametrisation, data: FitData, u: np.ndarray) -> np.ndarray:
@@ -175,15 +220,17 @@ def _lateral_rounds(par: Parametrisation, us: list[np.ndarray], velocities: list
 
 def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.ndarray],
                     settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
-                    lateral_rounds: int = 0, velocities: list[np.ndarray] | None = None
+                    lateral_rounds: int = 0, velocities: list[np.ndarray] | None = None,
+                    tol: np.ndarray | None = None
                     ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """Scan cost (module docstring, item 3) of each candidate ``u``, foot gain profiled first
     (unless ``velocities``, the model velocities of already profiled candidates, are given) and
     then gamma in ``lateral_rounds`` rounds (item 2); returns (costs, the profiled candidates,
     their model velocities in m/s). Every candidate's velocity points are in one batched
     simulator run per drive group and round (each motor at its own step,
-    ``SCAN_STEP_FACTOR``). Each candidate's result depends on its own inputs only, so chunks
-    of candidates can run on Dask workers."""
+    ``SCAN_STEP_FACTOR``). ``tol``: the data part of the tolerance (m/s,
+    :func:`scan_tolerance_m_s`; None: the bare reading errors). Each candidate's result depends
+    on its own inputs only, so chunks of candidates can run on Dask workers."""
     if velocities is None:
         out = [_profile_foot_gain(par, data, np.asarray(u, float)) for u in candidates]
     else:
@@ -193,36 +240,39 @@ def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.nda
                 [np.zeros(0) for _ in out])
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
-    tol = scan_tolerance_m_s(data)
+    tol = scan_tolerance_m_s(data) if tol is None else np.asarray(tol, float)
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
 
-    def simulate(us: list[np.ndarray]) -> list[np.ndarray]:
-        return groups.velocities_many([par.motor(u) for u in us], st, measure_cycles=short,
-                                      step_factor=SCAN_STEP_FACTOR)
+    def simulate(us: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        return groups._grouped_halves([(par.motor(u), groups.preload_n, groups.load_n, None)
+                                       for u in us], st, short, SCAN_STEP_FACTOR)
 
-    v = simulate(out) if velocities is None else list(velocities)
+    if velocities is None:
+        v, du = simulate(out)
+    else:
+        v, du = list(velocities), [np.zeros_like(vk) for vk in velocities]
     if lateral_rounds and "gamma" in par.names:
         history: list[list[tuple[float, float]]] = [[] for _ in out]
         for _ in range(lateral_rounds):
             out = _lateral_rounds(par, out, v, v_data, tol ** -2, history, par.index("gamma"))
-            v = simulate(out)
-    costs = np.array([_amplitude_cost(par.motor(u), data)
-                      + float(np.sum(((v_data - vk) / tol) ** 2)) for u, vk in zip(out, v)])
+            v, du = simulate(out)
+    costs = np.array([_amplitude_cost(par.motor(u), data) + _scan_cost(v_data, vk, dk, tol)
+                      for u, vk, dk in zip(out, v, du)])
     return costs, out, v
 
 
 def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.ndarray],
              args: tuple[int, int, int], lateral_rounds: int,
-             velocities: list[np.ndarray] | None
+             velocities: list[np.ndarray] | None, tol: np.ndarray
              ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """:func:`candidate_costs` here, or in chunks on the workers of a Dask ``client``."""
     if client is None:
-        return candidate_costs(par, data, cands, *args, lateral_rounds, velocities)
+        return candidate_costs(par, data, cands, *args, lateral_rounds, velocities, tol)
     n_chunks = max(1, min(len(cands), 4 * len(client.ncores())))
     bounds = np.linspace(0, len(cands), n_chunks + 1).astype(int)
     futures = [client.submit(candidate_costs, par, data, cands[i:j], *args, lateral_rounds,
-                             None if velocities is None else velocities[i:j], pure=False)
+                             None if velocities is None else velocities[i:j], tol, pure=False)
                for i, j in zip(bounds[:-1], bounds[1:]) if j > i]
     results = client.gather(futures)
     return (np.concatenate([r[0] for r in results]), [u for r in results for u in r[1]],
@@ -230,15 +280,16 @@ def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.nd
 
 
 def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts: Any, spc: int,
-              client: Any, lateral_rounds: int) -> tuple[np.ndarray, list[np.ndarray]]:
+              client: Any, lateral_rounds: int, tol: np.ndarray
+              ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Scan costs and profiled candidates: every candidate at its own gamma, then the better
     half (at least ``LATERAL_KEEP``) through the gamma rounds (module docstring, item 2)."""
     args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc)
-    costs, out, v = _chunked(client, par, data, cands, args, 0, None)
+    costs, out, v = _chunked(client, par, data, cands, args, 0, None, tol)
     if lateral_rounds and "gamma" in par.names and len(data.velocity):
         keep = np.argsort(costs, kind="stable")[:max(LATERAL_KEEP, (len(out) + 1) // 2)]
         c2, u2, _ = _chunked(client, par, data, [out[k] for k in keep], args, lateral_rounds,
-                             [v[k] for k in keep])
+                             [v[k] for k in keep], tol)
         for k, c, u in zip(keep, c2, u2):
             costs[k], out[k] = c, u
     return costs, out
@@ -246,19 +297,24 @@ def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts
 
 def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: np.ndarray,
                      settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
-                     max_nfev: int) -> np.ndarray:
+                     max_nfev: int, tol: np.ndarray | None = None) -> np.ndarray:
     """A short soft-L1 least squares of the ``dims`` coordinates from ``u0`` over every velocity
-    point in the scan's tolerance (:func:`scan_tolerance_m_s`; foot gain profiled at every
-    evaluation), with the scan's short simulations; the forward-difference Jacobian's motors
-    share one batched run. Returns the end point. Plain data in and out (Dask worker)."""
+    point in the scan's tolerance (``tol``, the data part, :func:`scan_tolerance_m_s`, with the
+    start's own unsteadiness in quadrature, held over the run as in a local pass; foot gain
+    profiled at every evaluation), with the scan's short simulations; the forward-difference
+    Jacobian's motors share one batched run. Returns the end point. Plain data in and out
+    (Dask worker)."""
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
-    tol = scan_tolerance_m_s(data)
+    tol = scan_tolerance_m_s(data) if tol is None else np.asarray(tol, float)
     u0 = _profile_foot_gain(par, data, np.asarray(u0, float))
     if len(v_data) < dims.size:
         return u0
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
+    du0 = groups._grouped_halves([(par.motor(u0), groups.preload_n, groups.load_n, None)],
+                                 st, short, SCAN_STEP_FACTOR)[1][0]
+    tol = np.sqrt(tol ** 2 + np.nan_to_num(du0) ** 2)
     lo_b, hi_b = par.bounds()
     lo, hi = lo_b[dims], hi_b[dims]
     rel = par.fd_steps()[dims]
@@ -294,9 +350,9 @@ def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: 
 
 
 def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], dims: np.ndarray,
-                opts: Any, spc: int, client: Any) -> list[np.ndarray]:
+                opts: Any, spc: int, client: Any, tol: np.ndarray) -> list[np.ndarray]:
     args = (dims, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc,
-            int(opts.search_refine_nfev))
+            int(opts.search_refine_nfev), tol)
     if client is None:
         return [refine_candidate(par, data, u, *args) for u in starts]
     futures = [client.submit(refine_candidate, par, data, u, *args, pure=False) for u in starts]
@@ -344,7 +400,10 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
             u[sobol] = lo_b[sobol] + (hi_b[sobol] - lo_b[sobol]) * s
             cands.append(u)
     progress.stage("scan", f"{len(cands)} candidates")
-    costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds)
+    # the errors in variables at the nominal motor's slopes (module docstring, item 3)
+    tol = scan_tolerance_m_s(data, nominal_slopes(
+        par, data, u0, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc))
+    costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds, tol)
     n_eval = len(cands)
     costs = _usable_first(par, data, profiled, costs, dims.size, opts.contact_margin)
     # multi-start: short local fits from the best distinct candidates
@@ -357,8 +416,8 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
         if all(np.max(np.abs(profiled[k][dims] - s[dims]) / span) > 0.05 for s in starts):
             starts.append(profiled[k])
     progress.stage("starts", f"{len(starts)} short local fits")
-    ends = _refine_all(par, data, starts, dims, opts, spc, client)
-    c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds)
+    ends = _refine_all(par, data, starts, dims, opts, spc, client, tol)
+    c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds, tol)
     c2 = _usable_first(par, data, p2, c2, dims.size, opts.contact_margin)
     costs = np.concatenate([costs, c2])
     profiled += p2
