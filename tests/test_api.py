@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,11 @@ def readme_example() -> str:
 
 @pytest.mark.timeout(900)  # one short preload run, fitted with the model ladder
 def test_readme_example_runs(tmp_path, monkeypatch):
+    """The README's example as written, and its fit judged against the simulated motor (the
+    ``paper`` preset, read from its TOML): a parameter called identified lies within 3 sigma
+    of the truth; k3 and mu, when not identified, are said so and the advice names the run
+    that would add the information. One preload run measures the contact-force amplitude
+    (k3 times the foot gain), not k3 itself (docs/physics.md section 8)."""
     monkeypatch.chdir(tmp_path)
     ns: dict = {}
     exec(compile(readme_example(), "README.md", "exec"), ns)
@@ -35,6 +41,24 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     assert "Fig. 18" in ns["fig"].axes[0].get_title(loc="left")
     table = fit.table()
     assert "k3_n_per_m" in table.index and table.loc["k3_n_per_m", "unit"] == "N/m"
+    truth = tomllib.loads((ROOT / "data" / "motors" / "paper.toml").read_text("utf-8"))
+    for name in ("k3_n_per_m", "mu", "gamma"):  # fitted, with the preset's value
+        row = table.loc[name]
+        assert row["role"] == "fitted"
+        if row["identified"]:
+            assert abs(row["value"] - truth[name]) <= 3 * row["std_error"], (name, row)
+    advice = " ".join(fit.info["advice"])
+    if not table.loc["k3_n_per_m", "identified"]:
+        assert "not identified" in table.loc["k3_n_per_m", "verdict"]
+        assert "add an amplitude_frequency run" in advice, advice
+    if not table.loc["mu", "identified"]:
+        assert "not identified" in table.loc["mu", "verdict"]
+        assert "add a mechanical run" in advice, advice
+    # the fit stays in the truth's basin (it used to end at mu's 0.05 bound and gamma's 0.21
+    # with k3 near 6e10 N/m, outside k3's physical range 1e8-2e10 N/m, docs/physics.md)
+    for name in ("mu", "gamma"):
+        assert abs(table.loc[name, "value"] - truth[name]) < 0.2 * truth[name], name
+    assert 1e8 <= table.loc["k3_n_per_m", "value"] <= 2e10
     assert isinstance(fit.plot(), Figure)
     with labrig.open_archive(tmp_path / "x.h5") as a:
         stored = a.run(result.run).points

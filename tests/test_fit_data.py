@@ -165,9 +165,9 @@ def test_parameter_table_drives_bounds_names_and_report_fields():
     assert par.names == tuple(q.name for q in PARAMETERS)
     lo, hi = par.bounds()
     j = par.index("k3_n_per_m")
-    # k3 1e8-2e10 N/m absolute (docs/physics.md), gamma a decade either side of the nominal 2.1
+    # k3 1e8-1e11 N/m absolute, gamma a decade either side of the nominal 2.1
     assert p.k3_n_per_m * math.exp(lo[j]) == pytest.approx(1e8)
-    assert p.k3_n_per_m * math.exp(hi[j]) == pytest.approx(2e10)
+    assert p.k3_n_per_m * math.exp(hi[j]) == pytest.approx(1e11)
     g = par.index("gamma")
     assert p.gamma * math.exp(lo[g]) == pytest.approx(0.21)
     assert reported_names()[:3] == ("k3_n_per_m", "mu", "viscous_n_s_per_m")

@@ -95,9 +95,9 @@ class FitParameter:
 PARAMETERS: tuple[FitParameter, ...] = (
     # k3 reaches the data only through the mode shift (Fig. 19) and the contact-force amplitude
     # (Figs. 18, 20): 8 % at 1 sigma is a firm identification of a contact stiffness. Bounds:
-    # k3 = E_c A_c / h_c of the friction layer, from an epoxy-based layer (~1e8) to hard
-    # ceramic on a whole foot face (~2e10; docs/physics.md, bounds of the fit parameters)
-    FitParameter("k3_n_per_m", "N/m", "log", (1e8, 2e10), "interest", 0.1, 0.01,
+    # k3 = E_c A_c / h_c of the friction layer spans ~1e8-2e10 N/m; the upper bound is 1e11
+    # (docs/physics.md, bounds of the fit parameters)
+    FitParameter("k3_n_per_m", "N/m", "log", (1e8, 1e11), "interest", 0.1, 0.01,
                  max_rel_error=0.08, motor_field="k3_n_per_m",
                  doc="normal contact stiffness (Eq. 5)"),
     FitParameter("foot_gain_m_per_v", "m/V", "log", (0.1, 10.0), "nuisance", 0.1, 0.01,

@@ -7,7 +7,7 @@ boundary lies above every preload, it keeps a handful of points and stops there.
 
 1. candidates: a scrambled Sobol sequence (``scipy.stats.qmc``) over the searched coordinates
    (the rows of :data:`labrig.fit.parameters.PARAMETERS` with ``search=True`` that are free:
-   k3 1e8-2e10 N/m and mu 0.05-0.8 on log scales; gamma, a decade either side of nominal, is
+   k3 1e8-1e11 N/m and mu 0.05-0.8 on log scales; gamma, a decade either side of nominal, is
    profiled instead, item 2), plus the nominal motor; then short soft-L1 least-squares runs
    (multi-start) over all of them from the best few distinct candidates; the lowest cost of
    all wins;
@@ -19,16 +19,24 @@ boundary lies above every preload, it keeps a handful of points and stops there.
    Sobol set covers the k3-mu plane only (``FitOptions.search_points``, default 32: as dense
    per coordinate as 180 points over all three);
 3. every velocity point is simulated at every candidate (the time-domain model covers contact
-   loss, so which points separate follows each candidate's own parameters). The cost is the
-   velocities' ``-2 ln L`` (:func:`_scan_cost`) with the statistical tolerance of each point
-   (:func:`scan_tolerance_m_s`): the reading error, the load cell's preload (and load) error
-   through the nominal motor's slope ``dv/dF0`` (effective variance, as in the local passes,
-   :mod:`labrig.fit.problem`, but diagonal), ``SCAN_MODEL_REL`` of the speed for the scan's
-   short, coarse simulation, and the candidate's own unsteadiness over its window in
-   quadrature, whose ``ln`` variance term keeps a chaotic candidate from gaining by it (no
-   floor: docs/fitting.md). The amplitude points keep their own errors, each squared residual
-   truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so they
-   weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
+   loss, so which points separate follows each candidate's own parameters), and scored twice
+   from the same runs. The **tempered** cost, a chi-squared with the tolerance ``sigma_v + 2 %
+   |v| + SCAN_FLOOR v_rms`` (:func:`tempered_tolerance_m_s`), finds basins: with the
+   statistical errors alone every candidate off the truth's narrow valley misses by hundreds
+   of sigma and the ranking there is rugged, while the floored cost falls smoothly towards the
+   valley; it picks the gamma rounds' candidates, the multi-start's starts and, normally, the
+   winner. The **statistical** cost, the velocities' ``-2 ln L`` (:func:`_scan_cost`) with
+   each point's own error (:func:`scan_tolerance_m_s`: the reading error; the load cell's
+   preload and load errors through the nominal motor's slopes, the effective variance of the
+   local passes, :mod:`labrig.fit.problem`, here diagonal; the scan model's own error, its
+   difference from the local passes' model at the nominal motor, and ``SCAN_MODEL_REL`` of the
+   speed; the candidate's own unsteadiness in quadrature, whose ``ln`` variance term keeps a
+   chaotic candidate from gaining by it), overrules the tempered winner when the likelihood
+   ratio rejects it against the statistical cost's best at ``LIKELIHOOD_REJECT``: the floor,
+   ~7x a preload run's effective error, can let a few points decide between basins
+   (docs/fitting.md, the scan's cost). The amplitude points keep their own errors in both,
+   each squared residual truncated at ``SEARCH_CAP`` (5 sigma: the foot gain is profiled, so
+   they weigh little in the ranking and an unmodelled resonance reading cannot dominate it);
 4. a candidate from which the local fit could not start (more than ``MAX_LEFT_OUT_FRACTION``
    of the points in contact loss, or too few velocity points left) ranks after every other:
    with few points it can explain them all in contact loss, leaving nothing to fit;
@@ -48,7 +56,7 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import qmc
+from scipy.stats import chi2, qmc
 
 from labrig.fit import progress
 from labrig.fit.data import FitData
@@ -58,14 +66,19 @@ from labrig.fit.problem import amplitude_contact_force_n, amplitude_selection, \
 from labrig.fit.verdicts import MAX_LEFT_OUT_FRACTION
 
 __all__ = ["global_search", "profile_foot_gain", "candidate_costs", "refine_candidate", "scan_tolerance_m_s",
-           "nominal_slopes", "SEARCH_CAP", "SCAN_MODEL_REL", "SCAN_STEP_FACTOR"]
+           "nominal_slopes", "tempered_tolerance_m_s", "SEARCH_CAP", "SCAN_FLOOR", "SCAN_MODEL_REL", "SCAN_STEP_FACTOR"]
 
 log = logging.getLogger("labrig.fit")
 
 #: truncation of an amplitude point's squared residual in the scan (5 sigma)
 SEARCH_CAP = 25.0
-#: relative error of the scan's model (short windows, coarse step) against the local passes'
-#: (measured <= 1 % on the nominal motor's preload curve): part of the scan's velocity tolerance
+#: floor of the tempered velocity tolerance, as a fraction of the rms measured velocity
+SCAN_FLOOR = 0.05
+#: the tempered cost's winner is replaced by the statistical cost's when the likelihood ratio
+#: rejects it at this level (module docstring, item 3)
+LIKELIHOOD_REJECT = 1e-3
+#: relative error of the scan's model (short windows, coarse step) against the local passes',
+#: beside the difference measured at the nominal motor: part of the statistical tolerance
 SCAN_MODEL_REL = 0.02
 #: accuracy factor of the scan's time step (``step_factor / w_max``, :mod:`labrig.physics.simulate`;
 #: 0.3 elsewhere): velocity Verlet is stable below 2, and the scan only ranks candidates
@@ -78,28 +91,39 @@ LATERAL_ROUNDS = 2
 LATERAL_KEEP = 8
 
 
-def scan_tolerance_m_s(data: FitData, slopes: tuple[np.ndarray, np.ndarray] | None = None
+def scan_tolerance_m_s(data: FitData,
+                       slopes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
                        ) -> np.ndarray:
     """Data part of the global stage's velocity tolerance (m/s) per point (module docstring,
-    item 3): ``sqrt(sigma_v^2 + (dv/dF0 sigma_F)^2 + (dv/dF_L sigma_L)^2 + (SCAN_MODEL_REL
-    v)^2)``; ``slopes``: ``(dv/dF0, dv/dF_L)`` (m/s per N, :func:`nominal_slopes`), None for
-    the bare reading errors."""
+    item 3): ``sqrt(sigma_v^2 + (dv/dF0 sigma_F)^2 + (dv/dF_L sigma_L)^2 + e^2 + (SCAN_MODEL_REL
+    v)^2)``; ``slopes``: ``(dv/dF0, dv/dF_L, e)`` (m/s per N; e the scan model's error at the
+    nominal, m/s; :func:`nominal_slopes`), None for the bare reading errors."""
     vt = data.velocity
     v = vt["velocity_m_s"].to_numpy(float)
     var = vt["sigma_m_s"].to_numpy(float) ** 2 + (SCAN_MODEL_REL * v) ** 2
     if slopes is not None:
         var = var + (np.nan_to_num(slopes[0]) * vt["sigma_preload_n"].to_numpy(float)) ** 2 \
-            + (np.nan_to_num(slopes[1]) * vt["sigma_load_n"].to_numpy(float)) ** 2
+            + (np.nan_to_num(slopes[1]) * vt["sigma_load_n"].to_numpy(float)) ** 2 \
+            + np.nan_to_num(slopes[2]) ** 2
     return np.sqrt(var)
+
+
+def tempered_tolerance_m_s(data: FitData) -> np.ndarray:
+    """Tempered velocity tolerance (m/s) per point, for finding basins (module docstring, item
+    3): ``sigma_v + 2 % |v| + SCAN_FLOOR v_rms`` (``v_rms`` the rms measured velocity)."""
+    v = data.velocity["velocity_m_s"].to_numpy(float)
+    rms = float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0
+    return data.velocity["sigma_m_s"].to_numpy(float) + 0.02 * np.abs(v) + SCAN_FLOOR * rms
 
 
 def nominal_slopes(par: Parametrisation, data: FitData, u: np.ndarray, settle_cycles: int,
                    measure_cycles: int, steps_per_cycle: int
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """``(dv/dF0, dv/dF_L)`` (m/s per N) of the model at ``u`` (the nominal motor) per
-    velocity point: central differences of +-2 reading sigmas, as the local passes'
-    (:class:`labrig.fit.problem.Problem`), with the scan's short simulations; one batched run
-    of four variants per drive group."""
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(dv/dF0, dv/dF_L, scan model error)`` of the model at ``u`` (the nominal motor) per
+    velocity point: slopes (m/s per N) by central differences of +-2 reading sigmas, as the
+    local passes' (:class:`labrig.fit.problem.Problem`), with the scan's short simulations;
+    the error (m/s) ``|v_scan - v_local|`` of the scan's short, coarse model against the local
+    passes' (their settle cycles, each point's window, the fine step)."""
     vt = data.velocity
     groups = VelocityGroups(vt)
     pre, load = groups.preload_n, groups.load_n
@@ -108,13 +132,15 @@ def nominal_slopes(par: Parametrisation, data: FitData, u: np.ndarray, settle_cy
     lo_p = np.maximum(pre - hp, 0.0)
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
-    outs = groups.velocities(par.motor(u), st, [(lo_p, load), (pre + hp, load),
-                                                (pre, load - hl), (pre, load + hl)],
+    p = par.motor(u)
+    outs = groups.velocities(p, st, [(lo_p, load), (pre + hp, load), (pre, load - hl),
+                                     (pre, load + hl), (pre, load)],
                              measure_cycles=short, step_factor=SCAN_STEP_FACTOR)
+    full = groups.velocities(p, SimSettings(groups.settle_cycles(p), None, steps_per_cycle))[0]
     with np.errstate(invalid="ignore", divide="ignore"):
         dvdf = (outs[1] - outs[0]) / (pre + hp - lo_p)
         dvdl = np.where(hl > 0, (outs[3] - outs[2]) / np.where(hl > 0, 2 * hl, 1.0), 0.0)
-    return np.nan_to_num(dvdf), np.nan_to_num(dvdl)
+    return np.nan_to_num(dvdf), np.nan_to_num(dvdl), np.nan_to_num(np.abs(outs[4] - full))
 
 
 def _scan_cost(v_data: np.ndarray, v_model: np.ndarray, unsteady: np.ndarray,
@@ -228,19 +254,22 @@ def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.nda
     then gamma in ``lateral_rounds`` rounds (item 2); returns (costs, the profiled candidates,
     their model velocities in m/s). Every candidate's velocity points are in one batched
     simulator run per drive group and round (each motor at its own step,
-    ``SCAN_STEP_FACTOR``). ``tol``: the data part of the tolerance (m/s,
-    :func:`scan_tolerance_m_s`; None: the bare reading errors). Each candidate's result depends
+    ``SCAN_STEP_FACTOR``). ``tol``: the data part of the statistical tolerance (m/s,
+    :func:`scan_tolerance_m_s`; None: the bare reading errors). The costs are an ``(n, 2)``
+    array: column 0 tempered (:func:`tempered_tolerance_m_s`, chi-squared), column 1
+    statistical (:func:`_scan_cost`), both from the same runs. Each candidate's result depends
     on its own inputs only, so chunks of candidates can run on Dask workers."""
     if velocities is None:
         out = [_profile_foot_gain(par, data, np.asarray(u, float)) for u in candidates]
     else:
         out = [np.asarray(u, float) for u in candidates]
     if len(data.velocity) == 0 or not out:
-        return (np.array([_amplitude_cost(par.motor(u), data) for u in out]), out,
-                [np.zeros(0) for _ in out])
+        amp = np.array([_amplitude_cost(par.motor(u), data) for u in out])
+        return np.column_stack([amp, amp]), out, [np.zeros(0) for _ in out]
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
     tol = scan_tolerance_m_s(data) if tol is None else np.asarray(tol, float)
+    tempered = tempered_tolerance_m_s(data)
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
 
@@ -255,11 +284,14 @@ def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.nda
     if lateral_rounds and "gamma" in par.names:
         history: list[list[tuple[float, float]]] = [[] for _ in out]
         for _ in range(lateral_rounds):
-            out = _lateral_rounds(par, out, v, v_data, tol ** -2, history, par.index("gamma"))
+            out = _lateral_rounds(par, out, v, v_data, tempered ** -2, history,
+                                  par.index("gamma"))
             v, du = simulate(out)
-    costs = np.array([_amplitude_cost(par.motor(u), data) + _scan_cost(v_data, vk, dk, tol)
-                      for u, vk, dk in zip(out, v, du)])
-    return costs, out, v
+    amp_costs = [_amplitude_cost(par.motor(u), data) for u in out]
+    costs = np.array([[a + float(np.sum(((v_data - vk) / tempered) ** 2)),
+                       a + _scan_cost(v_data, vk, dk, tol)]
+                      for a, vk, dk in zip(amp_costs, v, du)])
+    return costs.reshape(len(out), 2), out, v
 
 
 def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.ndarray],
@@ -282,12 +314,13 @@ def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.nd
 def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts: Any, spc: int,
               client: Any, lateral_rounds: int, tol: np.ndarray
               ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Scan costs and profiled candidates: every candidate at its own gamma, then the better
-    half (at least ``LATERAL_KEEP``) through the gamma rounds (module docstring, item 2)."""
+    """Scan costs (``(n, 2)``, :func:`candidate_costs`) and profiled candidates: every
+    candidate at its own gamma, then the better half by the tempered cost (at least
+    ``LATERAL_KEEP``) through the gamma rounds (module docstring, item 2)."""
     args = (int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc)
     costs, out, v = _chunked(client, par, data, cands, args, 0, None, tol)
     if lateral_rounds and "gamma" in par.names and len(data.velocity):
-        keep = np.argsort(costs, kind="stable")[:max(LATERAL_KEEP, (len(out) + 1) // 2)]
+        keep = np.argsort(costs[:, 0], kind="stable")[:max(LATERAL_KEEP, (len(out) + 1) // 2)]
         c2, u2, _ = _chunked(client, par, data, [out[k] for k in keep], args, lateral_rounds,
                              [v[k] for k in keep], tol)
         for k, c, u in zip(keep, c2, u2):
@@ -297,24 +330,20 @@ def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts
 
 def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: np.ndarray,
                      settle_cycles: int, measure_cycles: int, steps_per_cycle: int,
-                     max_nfev: int, tol: np.ndarray | None = None) -> np.ndarray:
+                     max_nfev: int) -> np.ndarray:
     """A short soft-L1 least squares of the ``dims`` coordinates from ``u0`` over every velocity
-    point in the scan's tolerance (``tol``, the data part, :func:`scan_tolerance_m_s`, with the
-    start's own unsteadiness in quadrature, held over the run as in a local pass; foot gain
-    profiled at every evaluation), with the scan's short simulations; the forward-difference
-    Jacobian's motors share one batched run. Returns the end point. Plain data in and out
-    (Dask worker)."""
+    point in the tempered tolerance (:func:`tempered_tolerance_m_s`; foot gain profiled at
+    every evaluation), with the scan's short simulations; the forward-difference Jacobian's
+    motors share one batched run. Returns the end point. Plain data in and out (Dask
+    worker)."""
     groups = VelocityGroups(data.velocity)
     v_data = data.velocity["velocity_m_s"].to_numpy(float)
-    tol = scan_tolerance_m_s(data) if tol is None else np.asarray(tol, float)
+    tol = tempered_tolerance_m_s(data)
     u0 = _profile_foot_gain(par, data, np.asarray(u0, float))
     if len(v_data) < dims.size:
         return u0
     st = SimSettings(tuple(settle_cycles for _ in range(len(groups))), None, steps_per_cycle)
     short = min([measure_cycles, *groups.windows])
-    du0 = groups._grouped_halves([(par.motor(u0), groups.preload_n, groups.load_n, None)],
-                                 st, short, SCAN_STEP_FACTOR)[1][0]
-    tol = np.sqrt(tol ** 2 + np.nan_to_num(du0) ** 2)
     lo_b, hi_b = par.bounds()
     lo, hi = lo_b[dims], hi_b[dims]
     rel = par.fd_steps()[dims]
@@ -350,9 +379,9 @@ def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: 
 
 
 def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], dims: np.ndarray,
-                opts: Any, spc: int, client: Any, tol: np.ndarray) -> list[np.ndarray]:
+                opts: Any, spc: int, client: Any) -> list[np.ndarray]:
     args = (dims, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc,
-            int(opts.search_refine_nfev), tol)
+            int(opts.search_refine_nfev))
     if client is None:
         return [refine_candidate(par, data, u, *args) for u in starts]
     futures = [client.submit(refine_candidate, par, data, u, *args, pure=False) for u in starts]
@@ -406,8 +435,8 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
     costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds, tol)
     n_eval = len(cands)
     costs = _usable_first(par, data, profiled, costs, dims.size, opts.contact_margin)
-    # multi-start: short local fits from the best distinct candidates
-    order = np.argsort(costs)
+    # multi-start: short local fits from the best distinct candidates by the tempered cost
+    order = np.argsort(costs[:, 0])
     starts: list[np.ndarray] = []
     span = hi_b[dims] - lo_b[dims]
     for k in order:
@@ -416,18 +445,23 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
         if all(np.max(np.abs(profiled[k][dims] - s[dims]) / span) > 0.05 for s in starts):
             starts.append(profiled[k])
     progress.stage("starts", f"{len(starts)} short local fits")
-    ends = _refine_all(par, data, starts, dims, opts, spc, client, tol)
+    ends = _refine_all(par, data, starts, dims, opts, spc, client)
     c2, p2 = _evaluate(par, data, ends, opts, spc, client, rounds, tol)
     c2 = _usable_first(par, data, p2, c2, dims.size, opts.contact_margin)
     costs = np.concatenate([costs, c2])
     profiled += p2
-    k = int(np.argmin(costs))
+    # the winner: the tempered cost's, unless the likelihood rejects it against the best
+    # candidate by the statistical cost (-2 ln L ratio above chi2(0.999) for the searched dims)
+    k = int(np.argmin(costs[:, 0]))
+    k_stat = int(np.argmin(costs[:, 1]))
+    if costs[k, 1] - costs[k_stat, 1] > float(chi2.ppf(1.0 - LIKELIHOOD_REJECT, dims.size)):
+        k = k_stat
     passes.append({"pass": "global search", "candidates": n_eval, "starts": len(starts),
-                   "best_cost": float(costs[k]), "nominal_cost": float(costs[0]),
-                   "start_costs": [float(c) for c in costs[order[:len(starts)]]],
-                   "end_costs": [float(c) for c in c2],
+                   "best_cost": float(costs[k, 1]), "nominal_cost": float(costs[0, 1]),
+                   "start_costs": [float(c) for c in costs[order[:len(starts)], 0]],
+                   "end_costs": [float(c) for c in c2[:, 1]],
                    "estimate": par.values(profiled[k]), "dask": client is not None})
     log.info("global search: %d candidates, %d starts, best scan cost %.4g (nominal %.4g) "
-             "at %s", n_eval, len(starts), costs[k], costs[0],
+             "at %s", n_eval, len(starts), costs[k, 1], costs[0, 1],
              ", ".join(f"{n} {v:.4g}" for n, v in par.values(profiled[k]).items()))
     return profiled[k]
