@@ -43,7 +43,10 @@ def test_the_shipped_lab_files_import_and_fit_in_one_go(tmp_path):
     ranges = result["info"]["residuals_by_range"]
     assert {r["run"] for r in ranges} == {"run-0001", "run-0002"}
     assert sum(r["n"] for r in ranges) == result["info"]["n_velocity_used"]
-    assert abs(sum(r["chi2_share"] for r in ranges) - 1.0) < 0.05  # velocity carries it all
+    # velocity carries it all (no amplitude run); the shares are of the diagonal residuals, so
+    # with the mechanical run's shared preload reading they need not sum to the whitened chi2
+    assert result["info"]["chi2_parts"]["amplitude"] == 0.0
+    assert all(r["chi2_share"] >= 0 for r in ranges)
     worst = max(ranges, key=lambda r: r["chi2"])
     advice = result["info"]["advice"]
     assert any(f"misses most in {worst['run']}" in a and worst["range"] in a for a in advice)
