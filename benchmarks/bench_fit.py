@@ -136,7 +136,7 @@ def dask_speedup(data) -> None:
     """The full-ladder fit with a Dask client on 1 and on 2 local worker processes."""
     from dask.distributed import Client
 
-    from labrig.sweep.run import local_cluster
+    from labrig.sweep.execute import local_cluster
 
     times = {}
     for n in (1, 2):

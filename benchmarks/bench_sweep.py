@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from labrig import sweep
-from labrig.sweep.run import local_cluster
+from labrig.sweep.execute import local_cluster
 
 N_VARIANTS = 1000
 CHUNK = 25

@@ -21,7 +21,7 @@ def pytest_configure(config):
 def cluster():
     """A real ``dask.distributed`` LocalCluster of two worker processes on 127.0.0.1 (one per
     test module that asks for it)."""
-    from labrig.sweep.run import local_cluster
+    from labrig.sweep.execute import local_cluster
 
     c = local_cluster(2, dashboard=False)
     yield c

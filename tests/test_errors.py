@@ -589,7 +589,7 @@ def test_debug_adds_the_worker_traceback_and_any_exception_type_is_named(tmp_pat
     import dataclasses
 
     from labrig import errors
-    from labrig.sweep.run import local_cluster, run_sweep
+    from labrig.sweep.execute import local_cluster, run_sweep
     from labrig.sweep.spec import parse_spec
     from dask.distributed import Client
 

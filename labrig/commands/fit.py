@@ -81,7 +81,7 @@ def run_fit(args: argparse.Namespace) -> int:
 
 def _run_fit(args: argparse.Namespace) -> int:
     from labrig.fit import FitFailedError, FitOptions, fit_archive
-    from labrig.sweep.run import scheduler_client
+    from labrig.sweep.execute import scheduler_client
 
     from labrig.store.fits import check_fit_name
 

@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def sweep_command(args: argparse.Namespace) -> int:
-    from labrig.sweep.run import run_sweep
+    from labrig.sweep.execute import run_sweep
     from labrig.sweep.spec import load_spec
 
     if args.workers is not None and args.workers < 1:
@@ -61,7 +61,7 @@ def sweep_command(args: argparse.Namespace) -> int:
         raise ValueError("--workers sizes the embedded cluster; it can't be combined with "
                          "--scheduler")
     if args.scheduler is not None:
-        from labrig.sweep.run import check_scheduler_address
+        from labrig.sweep.execute import check_scheduler_address
 
         check_scheduler_address(args.scheduler)
     from labrig.sweep.spec import DEFAULT_MAX_VARIANTS

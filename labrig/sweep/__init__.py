@@ -19,15 +19,15 @@ if TYPE_CHECKING:
     import xarray as xr
 
     from labrig.store.sweeps import SweepData
-    from labrig.sweep.run import SweepResult
+    from labrig.sweep.execute import SweepResult
 
 __all__ = ["SweepSpec", "load_spec", "parse_spec", "OUTPUTS", "evaluate_chunk", "run_sweep",
            "read", "open_dataset", "names"]
 
 
 def run_sweep(*args: Any, **kwargs: Any) -> SweepResult:
-    """See :func:`labrig.sweep.run.run_sweep` (imports Dask only when called)."""
-    from labrig.sweep.run import run_sweep as _run
+    """See :func:`labrig.sweep.execute.run_sweep` (imports Dask only when called)."""
+    from labrig.sweep.execute import run_sweep as _run
 
     return _run(*args, **kwargs)
 

@@ -1,4 +1,4 @@
-"""Running a sweep on Dask: chunks of variants as tasks, results streamed into the archive.
+"""Executing a sweep on Dask: chunks of variants as tasks, results streamed into the archive.
 
 By default an embedded ``LocalCluster`` (worker processes, one thread each; scheduler, workers
 and dashboard on 127.0.0.1 only); ``scheduler`` connects to an existing cluster instead, and
