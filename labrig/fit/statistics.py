@@ -48,8 +48,7 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     """chi2, dof, p-value and the covariances of the coordinates: ``cov_cond`` with only
     ``free`` fitted, ``cov_all`` with every ``considered`` coordinate free (default all; the
     model ladder's terms not kept are not; scaled by chi2/dof when > 1). Coordinates outside
-    ``considered`` get infinite variance in ``cov_all`` (``held`` rows zero: they are never
-    fitted)."""
+    ``considered`` get infinite variance in ``cov_all``."""
     r = problem.residual(x)
     considered = np.ones(par.n, bool) if considered is None else np.asarray(considered, bool)
     cons = np.flatnonzero(considered | free)
@@ -65,8 +64,7 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     keep[problem.n_amp + problem.near_boundary(x, band_sigma)] = False
     jk = jac[keep]
     cov_all = np.full((par.n, par.n), np.nan)
-    # "all free" is every fit parameter: a held row (never fitted) stays known, not infinite
-    np.fill_diagonal(cov_all, [0.0 if q.role == "held" else np.inf for q in par.table])
+    np.fill_diagonal(cov_all, np.inf)
     cov_all[np.ix_(cons, cons)] = covariance(jk[:, cons], cons.size)
     cols = np.flatnonzero(free)
     cov_cond = np.zeros((par.n, par.n))
