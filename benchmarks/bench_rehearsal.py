@@ -32,6 +32,7 @@ from pathlib import Path
 
 import pyvisa
 
+from labrig.bench.serve import read_served_resources
 from labrig.campaign import run_campaign
 from labrig.clock import RealClock, ServedClock
 from labrig.transport.visa import VisaTransport
@@ -46,15 +47,8 @@ def _serve(bench_file: Path, clock: str) -> tuple[subprocess.Popen, dict[str, st
     proc = subprocess.Popen([sys.executable, "-m", "labrig.cli", "sim", "serve",
                              "--clock", clock, "--write-bench", str(bench_file)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    resources: dict[str, str] = {}
-    deadline = time.monotonic() + 120
     assert proc.stdout is not None
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line or line.startswith("serving"):
-            break
-        name, _, resource = line.strip().partition(" ")
-        resources[name] = resource
+    resources = read_served_resources(proc.stdout)
     if "generator.hislip" not in resources:
         proc.terminate()
         raise RuntimeError(f"labrig sim serve did not start: {resources}")

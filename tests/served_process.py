@@ -6,9 +6,10 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
+
+from labrig.bench.serve import read_served_resources
 
 
 @contextlib.contextmanager
@@ -22,14 +23,7 @@ def sim_serve(directory: Path, expect: str,
                              "--write-bench", str(bench_file)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        resources = {}
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line or line.startswith("serving"):
-                break
-            name, _, resource = line.strip().partition(" ")
-            resources[name] = resource
+        resources = read_served_resources(proc.stdout)
         assert expect in resources, (proc.stderr.read() if proc.poll() is not None
                                      else resources)
         yield resources, bench_file

@@ -29,7 +29,7 @@ import time
 import tty
 from collections.abc import Iterator, Mapping
 from contextlib import AbstractContextManager
-from typing import TYPE_CHECKING, Union
+from typing import IO, TYPE_CHECKING, Union
 
 from labrig.transport.hislip import HislipServer
 from labrig.transport.server_thread import ServerThread
@@ -607,6 +607,21 @@ def serve_bench(config: BenchConfig, clock: Clock | None = None, *, host: str = 
     group = serve_all(served, host=host, max_clients=max_clients)
     group.helpers = (WorldTicker(world, group.lock).start(),)
     return group
+
+
+def read_served_resources(stream: IO[str], timeout_s: float = 120.0) -> dict[str, str]:
+    """The ``name resource`` lines ``labrig sim serve`` prints on ``stream`` before its
+    ``serving`` line (name -> resource), read until that line, the end of the stream or
+    ``timeout_s`` s."""
+    resources: dict[str, str] = {}
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = stream.readline()
+        if not line or line.startswith("serving"):
+            break
+        name, _, resource = line.strip().partition(" ")
+        resources[name] = resource
+    return resources
 
 
 def served_bench_text(config: BenchConfig, resources: Mapping[str, str],
