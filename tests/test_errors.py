@@ -478,6 +478,38 @@ def test_ctrl_c_and_sigterm_exit_130_and_143_after_the_safe_state(sig, status, r
         assert "safe state problems" not in run.traceback
 
 
+
+@pytest.mark.timeout(240)
+def test_a_run_started_with_ctrl_c_ignored_keeps_running_and_sigterm_still_stops_it(tmp_path):
+    """``labrig run ... &`` from a shell without job control starts with SIGINT ignored; the
+    run keeps it ignored, as the sweep and Unix programs do, and SIGTERM still ends it after
+    the safe state (exit 143)."""
+    path = tmp_path / "ign.h5"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, "run", "preload", "--sim", "--quiet",
+                             "--out", str(path), "--set", "preload_step_n=0.1",
+                             "--set", "window_s=0.05", "--set", "settle_s=0.01"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    points = []
+    for sent in (signal.SIGINT, signal.SIGTERM):
+        deadline = time.monotonic() + 180
+        got = 0
+        while got < 2 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            got += line.startswith("point")
+            points.append(line)
+        assert got == 2, (sent, proc.poll())
+        proc.send_signal(sent)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "aborted: terminated (SIGTERM)" in err and "Traceback" not in err
+    with store.open(path, "r") as archive:
+        (run,) = archive.runs
+        assert run.status == "aborted" and run.n_points >= 4
+
+
 SLOW_SWEEP = """
 [sweep]
 name = "slow"

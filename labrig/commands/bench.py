@@ -158,8 +158,9 @@ def serve_command(args: argparse.Namespace) -> int:
         received.append(signum)
         stop.set()
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # an ignored SIGINT (started with `&`) stays so
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, on_signal)
     try:
         for name in group:
             print(f"{name} {group[name]}")

@@ -101,14 +101,19 @@ _Handler = Union[Callable[[int, FrameType | None], object], int, signal.Handlers
 
 
 class _SignalGuard:
-    """Turn SIGTERM into :class:`RunAborted` (and keep SIGINT as KeyboardInterrupt) while a
-    run is in progress; restore the previous handlers afterwards."""
+    """Turn SIGTERM into :class:`RunAborted` (and keep SIGINT as KeyboardInterrupt, unless the
+    process was started with it ignored) while a run is in progress; restore the previous
+    handlers afterwards."""
 
     def __enter__(self) -> _SignalGuard:
         self._old: dict[int, _Handler] = {}
         try:
             self._old[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._on_term)
-            self._old[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
+            # a process started with SIGINT ignored (``labrig run ... &`` from a shell without
+            # job control, nohup) keeps ignoring it, as Unix programs do; SIGTERM still stops it
+            if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+                self._old[signal.SIGINT] = signal.signal(signal.SIGINT,
+                                                         signal.default_int_handler)
         except ValueError:  # not the main thread: signals stay as they are
             pass
         return self
