@@ -216,7 +216,11 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
         observers.append(obs)
     results: list[RunResult] = []
     try:
-        engine = RunEngine(bench, archive, observers=observers, progress=False)
+        engine_class = RunEngine
+        if adaptive:  # the adaptive runs fit the earlier runs' points with their own
+            from labrig.adaptive.cli import AdaptiveRunEngine
+            engine_class = AdaptiveRunEngine
+        engine = engine_class(bench, archive, observers=observers, progress=False)
         for proto in protocols:
             t = time.monotonic()
             results.append(engine.run(proto))

@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from labrig.plotspec import ModelCurves, PlotSpec
-from labrig.runner.protocol import (FitInformation, ImportSpec, Param, Point, Protocol,
-                                    ReportFigure, register_protocol)
+from labrig.runner.protocol import (AdaptiveSpec, FitInformation, ImportSpec, Param, Point,
+                                    Protocol, ReportFigure, register_protocol)
 from labrig.protocols import _drive
 from labrig.protocols._measure import mean_force
 
@@ -60,6 +60,9 @@ class AmplitudeFrequency(_drive.FrequencySweep, Protocol):
     model_curves: ClassVar[ModelCurves | None] = ModelCurves(
         "amplitude_frequency", tables="labrig.physics.summary:foot_amplitude_tables",
         draw="labrig.report.model_curves:draw_foot_amplitude")
+    adaptive: ClassVar[AdaptiveSpec | None] = AdaptiveSpec(
+        setting="frequency_hz", target="frequency_hz", allowed="frequencies_hz",
+        change_cost="adaptive_frequency_change_s", max_points=30, observable="amplitude")
     params: ClassVar[tuple[Param, ...]] = (
         *_drive.frequency_sweep(500.0, 5000.0, 30),
         Param("spacing", "log", "", "frequency steps", choices=("log", "linear")),

@@ -16,7 +16,7 @@ from typing import Any
 
 from labrig.adaptive.options import format_targets, parse_duration_s, parse_targets
 from labrig.adaptive.protocols import (ADAPTIVE_PROTOCOLS, adaptive_class, adaptive_spec,
-                                       is_adaptive)
+                                       is_adaptive, run_observations)
 from labrig.runner.engine import (RunEngine, RunResult, last_interrupted_run, run_columns)
 from labrig.bench.resume import resume_run as plain_resume_run
 from labrig.runner.protocol import PointTable, Protocol, protocol_class
@@ -85,6 +85,14 @@ class AdaptiveRunEngine(RunEngine):
     """A :class:`~labrig.runner.engine.RunEngine` that resumes an adaptive run with its adaptive
     protocol (the stored run says ``adaptive = true``)."""
 
+    def _execute(self, protocol: Protocol, name: str, done: PointTable, *,
+                 resumed: bool) -> RunResult:
+        """As the base engine's, an adaptive protocol first given the points of the archive's
+        earlier complete runs of adaptive-capable protocols (fitted with its own)."""
+        if self.archive is not None and hasattr(protocol, "set_prior"):
+            set_prior_runs(protocol, self.archive, name)
+        return super()._execute(protocol, name, done, resumed=resumed)
+
     def resume(self, run: str | None = None, *, protocol: str | None = None) -> RunResult:
         if self.archive is None:
             return super().resume(run, protocol=protocol)
@@ -97,6 +105,29 @@ class AdaptiveRunEngine(RunEngine):
         proto = adaptive_class(stored.protocol).from_values(stored.parameters)
         done = PointTable.from_frame(stored.points, run_columns(proto))
         return self._execute(proto, stored.name, done, resumed=True)
+
+
+def set_prior_runs(protocol: Any, archive: Any, name: str) -> list[str]:
+    """Give the adaptive ``protocol`` (run ``name``) the points of every complete run of
+    ``archive`` before ``name`` whose protocol has an adaptive declaration (grid or
+    adaptive): the same earlier runs when the run is resumed. Returns their labels."""
+    from labrig.adaptive.estimator import no_observations
+
+    prior = no_observations()
+    labels: list[str] = []
+    settle = None
+    for stored in archive.runs:
+        if stored.name >= name or stored.status != "complete":
+            continue
+        got = run_observations(stored.protocol, stored.parameters, stored.points)
+        if got is None:
+            continue
+        prior = prior.concat(got[0])
+        if settle is None and got[1] is not None:
+            settle = got[1]
+        labels.append(f"{stored.name} ({stored.protocol}, {len(got[0])} points)")
+    protocol.set_prior(prior, labels, settle)
+    return labels
 
 
 def resume_run(path: str | os.PathLike[str], *, bench_file: str | Path | None = None,

@@ -23,18 +23,21 @@ of the data and the start (the resumed run repeats it).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
-from labrig.fit.model import drive_for
+from labrig.fit.model import amplitude_model_m, drive_for
 from labrig.fit.parameters import parameter
 from labrig.physics import simulate
 from labrig.physics.params import MotorParams
 
-__all__ = ["Settings", "Observations", "Estimate", "LoopModel", "PRIOR_SIGMA", "NAMES",
-           "TARGETS", "repeats"]
+__all__ = ["Settings", "Amplitudes", "Observations", "Estimate", "LoopModel", "PRIOR_SIGMA",
+           "NAMES", "TARGETS", "AMPLITUDE_MODEL_REL", "repeats", "no_settings", "no_amplitudes",
+           "no_observations"]
 
 #: the estimated parameters (motor fields), in coordinate order; the first two are the targets
 NAMES = ("k3_n_per_m", "mu", "gamma", "force_gain_n_per_v")
@@ -67,6 +70,11 @@ JACOBIAN_STEP_FACTOR = 1.0
 HOLD_NUISANCES_BELOW = 3
 #: Levenberg-Marquardt trials per fit at most
 MAX_STEPS = 12
+#: relative model error of an amplitude point, shared by the points at one frequency: the
+#: held terms (k2, damping, masses) and the drive's frequency setting
+AMPLITUDE_MODEL_REL = 0.005
+#: floor on an amplitude point's standard error (m)
+AMPLITUDE_SIGMA_FLOOR_M = 1e-13
 #: columns of a setting's linearisation row
 _V, _J, _DF, _D2F, _DL, _U = 0, slice(1, 1 + len(NAMES)), 5, 6, 7, 8
 _ROW = 9
@@ -97,11 +105,45 @@ class Settings:
                                                self.window_cycles)]
 
 
+def no_settings() -> Settings:
+    """An empty set of settings."""
+    e = np.zeros(0)
+    return Settings(e, e, e, e, e, e, np.zeros(0, int))
+
+
+@dataclass(frozen=True)
+class Amplitudes:
+    """Foot-amplitude points (``amplitude_frequency``): drive frequency (Hz) and Vpp (V) of
+    each, the measured amplitude (m) and its standard error (m); as candidates the last two
+    are empty."""
+
+    frequency_hz: np.ndarray
+    vpp_v: np.ndarray
+    amplitude_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    sigma_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+
+    def __len__(self) -> int:
+        return int(self.frequency_hz.size)
+
+    def keys(self) -> list[tuple[float, float]]:
+        """One hashable key per point (frequency to 1 uHz, Vpp)."""
+        return [(round(float(f), 6), float(v)) for f, v in zip(self.frequency_hz, self.vpp_v)]
+
+    def concat(self, other: Amplitudes) -> Amplitudes:
+        return Amplitudes(*(np.concatenate([getattr(self, n), getattr(other, n)])
+                            for n in ("frequency_hz", "vpp_v", "amplitude_m", "sigma_m")))
+
+
+def no_amplitudes() -> Amplitudes:
+    return Amplitudes(np.zeros(0), np.zeros(0))
+
+
 @dataclass(frozen=True)
 class Observations:
     """Measured velocities (m/s) at the target ``settings`` with the measured forces' offsets
     from the targets (preload, load: N) and the standard errors of the velocity (m/s) and of
-    the preload and load readings (N)."""
+    the preload and load readings (N); ``amplitudes``: foot-amplitude points fitted with
+    them."""
 
     settings: Settings
     velocity_m_s: np.ndarray
@@ -110,6 +152,26 @@ class Observations:
     sigma_load_n: np.ndarray
     preload_offset_n: np.ndarray
     load_offset_n: np.ndarray
+    amplitudes: Amplitudes = dataclasses.field(default_factory=no_amplitudes)
+
+    def __len__(self) -> int:
+        """All points, velocity and amplitude."""
+        return len(self.settings) + len(self.amplitudes)
+
+    def concat(self, other: Observations) -> Observations:
+        """These points and ``other``'s."""
+        s = Settings(*(np.concatenate([getattr(self.settings, f.name),
+                                       getattr(other.settings, f.name)])
+                       for f in dataclasses.fields(Settings)))
+        rest = {f.name: np.concatenate([getattr(self, f.name), getattr(other, f.name)])
+                for f in dataclasses.fields(Observations)
+                if f.name not in ("settings", "amplitudes")}
+        return Observations(s, amplitudes=self.amplitudes.concat(other.amplitudes), **rest)
+
+
+def no_observations() -> Observations:
+    e = np.zeros(0)
+    return Observations(no_settings(), e, e, e, e, e, e)
 
 
 @dataclass(frozen=True)
@@ -370,6 +432,53 @@ class LoopModel:
         t = np.array([self._rows[(tag, k)] for k in keys])
         return t[:, _V], t[:, _J], t[:, _DF], t[:, _DL], t[:, _U]
 
+    # the foot amplitude -----------------------------------------------------------------------
+    def amplitude_m(self, x, points: Amplitudes) -> np.ndarray:
+        """Model foot amplitude ``|Y1| = F_a |H1(f; k3)|`` (m) at ``points`` for the motor at
+        ``x`` (:func:`labrig.fit.model.amplitude_model_m`, full contact)."""
+        if not len(points):
+            return np.zeros(0)
+        table = pd.DataFrame({"frequency_hz": points.frequency_hz, "vpp_v": points.vpp_v})
+        return amplitude_model_m(self.motor(x), table)
+
+    def amplitude_rows(self, x, points: Amplitudes) -> tuple[np.ndarray, np.ndarray]:
+        """``(a, da/dx)`` at ``x`` itself (closed form, no lattice): model amplitudes (m) and
+        their forward differences per unit ln (:data:`FD_STEP`)."""
+        x = np.asarray(x, float)
+        a = self.amplitude_m(x, points)
+        jac = np.zeros((len(points), len(NAMES)))
+        for j in range(len(NAMES)):
+            xj = x.copy()
+            xj[j] += FD_STEP
+            jac[:, j] = (self.amplitude_m(xj, points) - a) / FD_STEP
+        return a, jac
+
+    def amplitude_sigma_m(self, frequency_hz, measured: Amplitudes) -> np.ndarray:
+        """Expected standard error (m) of a new amplitude point at each ``frequency_hz``: the
+        power law in frequency through the ``measured`` points' errors (their median where
+        they span one frequency)."""
+        f = np.asarray(frequency_hz, float)
+        ok = np.isfinite(measured.sigma_m) & (measured.sigma_m > 0)
+        mf, ms = measured.frequency_hz[ok], measured.sigma_m[ok]
+        if not ms.size:
+            return np.full(f.size, np.nan)
+        if np.unique(mf).size < 2:
+            return np.full(f.size, float(np.median(ms)))
+        slope, icpt = np.polyfit(np.log(mf), np.log(ms), 1)
+        return np.maximum(np.exp(icpt + slope * np.log(f)), AMPLITUDE_SIGMA_FLOOR_M)
+
+    def _amplitude_linear(self, obs: Observations, x, free: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The amplitude points' ``(w, r, J)`` at ``x`` (as :meth:`_linear`'s): errors the
+        point's and, shared by the points at one frequency, :data:`AMPLITUDE_MODEL_REL` of the
+        model."""
+        amp = obs.amplitudes
+        a, jac = self.amplitude_rows(x, amp)
+        var = np.maximum(amp.sigma_m, AMPLITUDE_SIGMA_FLOOR_M) ** 2 \
+            + _amplitude_repeats(amp) * (AMPLITUDE_MODEL_REL * a) ** 2
+        w, r, jac = _finite_rows(1.0 / var, amp.amplitude_m - a, jac)
+        return w, r, jac * free
+
     # the fit ----------------------------------------------------------------------------------
     def _linear(self, obs: Observations, x, free: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -393,6 +502,9 @@ class LoopModel:
             + repeats(obs.settings) * shared
         w, r, jac = _finite_rows(1.0 / var, obs.velocity_m_s - m, t[:, _J])
         jac = jac * free
+        if len(obs.amplitudes):
+            wa, ra, ja = self._amplitude_linear(obs, x, free)
+            w, r, jac = np.concatenate([w, wa]), np.concatenate([r, ra]), np.vstack([jac, ja])
         cost = float(np.sum(w * r * r) + x @ self.prior_information() @ x)
         return w, r, jac, cost
 
@@ -409,12 +521,19 @@ class LoopModel:
         s = obs.settings
         pre = s.preload_n + obs.preload_offset_n
         load = s.load_n + obs.load_offset_n
-        outs = self.velocities(s, [(self.motor(x), pre, load) for x in grid])
-        sig = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S)
-        # a 5 % floor of the measured speeds, so the cost falls smoothly towards the answer
-        tol = np.hypot(sig, 0.05 * np.sqrt(np.mean(obs.velocity_m_s ** 2)))
-        cost = [float(np.nansum(((obs.velocity_m_s - v) / tol) ** 2) + x @ x / PRIOR_SIGMA ** 2)
-                for v, x in zip(outs, grid)]
+        cost = np.array([float(x @ x) / PRIOR_SIGMA ** 2 for x in grid])
+        if len(s):
+            outs = self.velocities(s, [(self.motor(x), pre, load) for x in grid])
+            sig = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S)
+            # a 5 % floor of the measured speeds, so the cost falls smoothly towards the answer
+            tol = np.hypot(sig, 0.05 * np.sqrt(np.mean(obs.velocity_m_s ** 2)))
+            cost += [float(np.nansum(((obs.velocity_m_s - v) / tol) ** 2)) for v in outs]
+        amp = obs.amplitudes
+        if len(amp):  # the same 5 % floor
+            tol_a = np.hypot(np.maximum(amp.sigma_m, AMPLITUDE_SIGMA_FLOOR_M),
+                             0.05 * np.sqrt(np.mean(amp.amplitude_m ** 2)))
+            cost += [float(np.nansum(((amp.amplitude_m - self.amplitude_m(x, amp)) / tol_a)
+                                     ** 2)) for x in grid]
         return np.array(grid[int(np.argmin(cost))])
 
     def _levenberg_marquardt(self, obs: Observations, x, free: np.ndarray
@@ -451,7 +570,7 @@ class LoopModel:
         covariance is the data's at the end, scaled by the reduced chi-squared when above
         1."""
         free = np.ones(len(NAMES))
-        held = len(obs.settings) < len(NAMES) + HOLD_NUISANCES_BELOW
+        held = len(obs) < len(NAMES) + HOLD_NUISANCES_BELOW
         if x0 is None or held:
             # the scan's start, or too few points to say anything on the nuisances: k3 and mu
             # first, the nuisances at the nominal
@@ -463,7 +582,7 @@ class LoopModel:
         x, w, r, jac, free = self._levenberg_marquardt(obs, x, free)
         if x0 is None and not held:
             x, w, r, jac, free = self._levenberg_marquardt(obs, x, np.ones(len(NAMES)))
-        n = len(obs.settings)
+        n = len(obs)
         info = jac.T @ (w[:, None] * jac) + self.prior_information()
         chi2 = float(np.sum(w * r * r))
         cov = np.linalg.inv(info)
@@ -482,6 +601,15 @@ def repeats(settings: Settings, among: Settings | None = None) -> np.ndarray:
     for k in (settings if among is None else among).keys():
         counts[k] = counts.get(k, 0) + 1
     return np.array([counts.get(k, 0) for k in settings.keys()], float)
+
+
+def _amplitude_repeats(points: Amplitudes) -> np.ndarray:
+    """Per amplitude point, the points at its frequency and Vpp (itself counted)."""
+    keys = points.keys()
+    counts: dict[tuple, int] = {}
+    for k in keys:
+        counts[k] = counts.get(k, 0) + 1
+    return np.array([counts[k] for k in keys], float)
 
 
 def _finite_rows(w: np.ndarray, r: np.ndarray, jac: np.ndarray

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labrig.adaptive.criterion import best_reachable_sigma, gains, helping_runs
-from labrig.adaptive.estimator import Estimate, LoopModel, Observations, Settings, repeats
+from labrig.adaptive.estimator import (AMPLITUDE_MODEL_REL, VELOCITY_SIGMA_FLOOR_M_S, Amplitudes,
+                                       Estimate, LoopModel, Observations, Settings, repeats)
 from labrig.adaptive.options import AdaptiveOptions
 
 __all__ = ["Decision", "decide", "bench_cost_s", "DECISION_COLUMNS"]
@@ -43,10 +44,11 @@ IDENTIFIABLE_POINTS = 100
 MIN_DEGREES_OF_FREEDOM = 3
 
 
-def bench_cost_s(keys: np.ndarray, current: float | None, measure_s: float,
+def bench_cost_s(keys: np.ndarray, current: float | None, measure_s: float | np.ndarray,
                  change_s: float) -> np.ndarray:
-    """Modelled bench time (s) of each candidate: its measurement, plus ``change_s`` where its
-    manual setting (``keys``: preload or load target) differs from the ``current`` one."""
+    """Modelled bench time (s) of each candidate: its measurement ``measure_s`` (one for all,
+    or one per candidate), plus ``change_s`` where its setting (``keys``: preload or load
+    target, drive frequency) differs from the ``current`` one."""
     keys = np.asarray(keys, float)
     change = np.ones(keys.size, bool) if current is None or not math.isfinite(current) \
         else ~np.isclose(keys, current, rtol=0, atol=1e-9)
@@ -91,9 +93,36 @@ def min_points(model: LoopModel) -> int:
     return len(model.NAMES) + MIN_DEGREES_OF_FREEDOM
 
 
+def candidate_rows(model: LoopModel, x, obs: Observations, candidates: Settings | Amplitudes
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What one more point at each candidate adds, at ``x``: ``(J, s2, c2, k)``, the model's
+    Jacobian row (per unit ln), the point's own variance ``s2`` (averaged over repeats), the
+    variance ``c2`` shared by the points at one setting (not averaged) and the points ``k``
+    at the candidate's setting already. Velocity candidates (:class:`Settings`): ``s2`` the
+    run's median stated velocity variance, ``c2`` the model's unsteadiness and the force
+    readings' share ((m/s)^2); amplitude candidates (:class:`Amplitudes`): ``s2`` the power
+    law through the measured errors, ``c2`` :data:`AMPLITUDE_MODEL_REL` of the model (m^2)."""
+    if isinstance(candidates, Amplitudes):
+        a, jac = model.amplitude_rows(x, candidates)
+        s2 = model.amplitude_sigma_m(candidates.frequency_hz, obs.amplitudes) ** 2
+        counts: dict[tuple, int] = {}
+        for key in obs.amplitudes.keys():
+            counts[key] = counts.get(key, 0) + 1
+        k = np.array([counts.get(key, 0) for key in candidates.keys()], float)
+        return jac, s2, (AMPLITUDE_MODEL_REL * a) ** 2, k
+    n = len(candidates)
+    sp = np.full(n, float(np.median(obs.sigma_preload_n)) if len(obs.settings) else 0.0)
+    sl = np.full(n, float(np.median(obs.sigma_load_n)) if len(obs.settings) else 0.0)
+    _, jac, dvdf, dvdl, unsteady = model.linearise(x, candidates)
+    sig = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S)
+    s2 = np.full(n, float(np.median(sig)) ** 2 if sig.size else VELOCITY_SIGMA_FLOOR_M_S ** 2)
+    shared = unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2
+    return jac, s2, shared, repeats(candidates, obs.settings)
+
+
 def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
-           candidates: Settings, keys: np.ndarray, current_key: float | None,
-           measure_s: float, change_s: float, n_done: int, bench_time_s: float,
+           candidates: Settings | Amplitudes, keys: np.ndarray, current_key: float | None,
+           measure_s: float | np.ndarray, change_s: float, n_done: int, bench_time_s: float,
            run_kind: str, measured_keys: np.ndarray | None = None) -> Decision:
     """The next point among ``candidates`` (``keys``: their manual setting for the cost), or
     why the run stops; while the estimate is on a bound of the fit's range, the candidate
@@ -101,8 +130,6 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
     ``x_warm``: the last recorded estimate, the fit's start (None: scan from the nominal);
     ``bench_time_s``: the bench-clock time the run's points took so far; ``run_kind``: the
     protocol, for the not-reachable message."""
-    sp = np.full(len(candidates), float(np.median(obs.sigma_preload_n)))
-    sl = np.full(len(candidates), float(np.median(obs.sigma_load_n)))
     est = model.fit(obs, x_warm)
     names = list(model.NAMES)
     unmet = [t for t, g in opts.targets.items() if est.sigma_rel[t] > g]
@@ -112,7 +139,7 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
             "adaptive_coarse": 0.0}
     # too few points for the covariance to say anything (the reduced chi-squared needs a few
     # degrees of freedom): go on with every target
-    few = n_done < min_points(model)
+    few = len(obs) < min_points(model)
     if not unmet and not few:
         return Decision(None, f"targets reached after {n_done} points: {_sig_text(est)}",
                         cols, est)
@@ -120,14 +147,11 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
     notes: list[str] = []
     active = list(unmet) if unmet else list(opts.targets)
     if not bound:  # what the candidates can reach, judged at an estimate the data locate
-        _, jac, dvdf, dvdl, unsteady = model.linearise(est.x, candidates)
-        sv2 = float(np.median(np.maximum(obs.sigma_m_s, 2e-6))) ** 2
-        shared = unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2
-        # k points at a candidate's setting already: the next adds the information of the
-        # mean of k + 1 over that of k (the shared part is not averaged)
-        k = repeats(candidates, obs.settings)
+        jac, sv2, shared, k = candidate_rows(model, est.x, obs, candidates)
+
         def added(m: np.ndarray) -> np.ndarray:
-            """Information weight (1/(m/s)^2) of m more points at each candidate."""
+            """Information weight (1/(m/s)^2, 1/m^2) of m more points at each candidate: that
+            of the mean of k + m points over that of k (the shared part not averaged)."""
             before = np.where(k > 0, 1.0 / (sv2 / np.maximum(k, 1) + shared), 0.0)
             return np.maximum(1.0 / (sv2 / (k + m) + shared) - before, 1e-300)
 
@@ -171,6 +195,11 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
         return Decision(choice, "", cols, est)
     g = gains(est.information, jac, sigma_c, [names.index(t) for t in active],
               [opts.targets[t] for t in active], opts.criterion)
+    if few and not np.max(g, initial=0.0) > 0:
+        # before the fit is judged the held nuisances can make a target look met or out of
+        # reach: the candidate adding most on every estimated parameter (D over all)
+        g = gains(est.information, jac, sigma_c, list(range(len(names))),
+                  [1.0] * len(names), "D")
     crit = np.where(affordable, g / cost, -np.inf)
     choice = int(np.argmax(crit))
     if not g[choice] > 0:

@@ -92,6 +92,8 @@ ADAPTIVE_PARAMS: tuple[Param, ...] = (
           "change and load-cell settling", 0.0, 1e5),
     Param("adaptive_load_change_s", 20.0, "s", "bench-time model: hanging a load and its "
           "settling", 0.0, 1e5),
+    Param("adaptive_frequency_change_s", 2.0, "s", "bench-time model: a drive-frequency "
+          "change (the generator's and the vibrometer decoder's settling)", 0.0, 1e5),
     Param("adaptive_overhead_s", 1.0, "s", "bench-time model: per point besides settle_s and "
           "window_s (load-cell readings, drive on/off)", 0.0, 1e5),
     Param("adaptive_steps_per_cycle", 100, "", "time steps per drive cycle of the loop's model",
@@ -112,6 +114,7 @@ class AdaptiveOptions:
     candidates: int
     preload_change_s: float
     load_change_s: float
+    frequency_change_s: float
     overhead_s: float
     steps_per_cycle: int
 
@@ -127,5 +130,6 @@ class AdaptiveOptions:
                    candidates=int(values["adaptive_candidates"]),
                    preload_change_s=float(values["adaptive_preload_change_s"]),
                    load_change_s=float(values["adaptive_load_change_s"]),
+                   frequency_change_s=float(values["adaptive_frequency_change_s"]),
                    overhead_s=float(values["adaptive_overhead_s"]),
                    steps_per_cycle=int(values["adaptive_steps_per_cycle"]))

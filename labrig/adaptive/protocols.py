@@ -20,7 +20,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from labrig.adaptive.estimator import NAMES, LoopModel, Observations, Settings
+from labrig.adaptive.estimator import (NAMES, Amplitudes, LoopModel, Observations, Settings,
+                                       no_amplitudes, no_observations, no_settings)
 from labrig.adaptive.loop import DECISION_COLUMNS, Decision, bench_cost_s, decide
 from labrig.adaptive.options import ADAPTIVE_PARAMS, AdaptiveOptions
 from labrig.bench.config import section_defaults
@@ -28,7 +29,8 @@ from labrig.physics.params import load_motor
 from labrig.runner.protocol import (AdaptiveSpec, Param, Point, PointTable, Protocol,
                                     registered_protocols)
 
-__all__ = ["adaptive_class", "adaptive_spec", "is_adaptive", "ADAPTIVE_PROTOCOLS"]
+__all__ = ["adaptive_class", "adaptive_spec", "is_adaptive", "ADAPTIVE_PROTOCOLS",
+           "run_observations"]
 
 #: the model inputs a setting may be (N)
 _FORCES = ("preload_n", "load_n")
@@ -66,16 +68,37 @@ class _Adaptive(Protocol):
         except (FileNotFoundError, ValueError) as exc:
             raise ValueError(f"{self.name}: adaptive_motor = {opts.motor!r}: {exc}") from None
 
+    def _amplitude(self) -> bool:
+        return self.spec.observable == "amplitude"
+
+    def _settle_cycles(self) -> int:
+        """Settling of the velocity model (drive cycles): this run's ``settle_s``, or that of
+        the first earlier velocity run fitted with it (125: 0.05 s at 2.5 kHz)."""
+        if "settle_s" in self.values:
+            return int(round(float(self.values["settle_s"]) * float(self.values["frequency_hz"])))
+        return int(self.__dict__.get("_prior_settle", 125))
+
     def _model(self) -> LoopModel:
         cached = self.__dict__.get("_loop_model")
         if cached is None:
             opts = self._opts()
-            settle = int(round(float(self.values["settle_s"])
-                               * float(self.values["frequency_hz"])))
+            loads = self.spec.setting == "load_n" or bool(np.any(self._prior().sigma_load_n > 0))
             cached = LoopModel(load_motor(opts.motor), steps_per_cycle=opts.steps_per_cycle,
-                               settle_cycles=settle, with_load=self.spec.setting == "load_n")
+                               settle_cycles=self._settle_cycles(), with_load=loads)
             self.__dict__["_loop_model"] = cached
         return cached
+
+    # earlier runs of the archive, fitted with this run's points -------------------------------
+    def set_prior(self, prior: Observations, runs: list[str], settle_cycles: int | None) -> None:
+        """The points of the archive's earlier runs the loop fits with this run's (``runs``:
+        their names and protocols, for the summary); set by the engine before the run."""
+        self.__dict__.update(_prior_obs=prior, _prior_runs=list(runs))
+        if settle_cycles is not None:
+            self.__dict__["_prior_settle"] = int(settle_cycles)
+        self.__dict__.pop("_loop_model", None)
+
+    def _prior(self) -> Observations:
+        return self.__dict__.get("_prior_obs") or no_observations()
 
     # the setting, from the declaration --------------------------------------------------------
     def _grid(self) -> np.ndarray:
@@ -97,6 +120,7 @@ class _Adaptive(Protocol):
         return [self._step(float(v), 1) for v in _spread(self._grid(), self._opts().coarse_points)]
 
     def _current_key(self, done: PointTable) -> float | None:
+        """The setting now set on the bench (the last point's), None before the first."""
         return float(done[str(self.spec.target)][-1]) if len(done) else None
 
     def _drive(self, n: int) -> dict[str, np.ndarray]:
@@ -113,15 +137,30 @@ class _Adaptive(Protocol):
         return Settings(preload_n=forces["preload_n"], load_n=forces["load_n"],
                         direction=self._sign() * direction, **self._drive(n))
 
-    def _candidates(self, done: PointTable) -> tuple[Settings, np.ndarray, list[dict]]:
+    def _candidates(self, done: PointTable
+                    ) -> tuple[Settings | Amplitudes, np.ndarray, list[dict]]:
         values = _spread(self._grid(), self._opts().candidates)
         steps = [self._step(float(v), d) for v in values for d in self._directions()]
         chosen = np.array([s[str(self.spec.setting)] for s in steps], float)
+        if self._amplitude():
+            return (Amplitudes(chosen, np.full(chosen.size, float(self.values["vpp_v"]))),
+                    chosen.copy(), steps)
         direction = np.array([float(s.get("direction", 1)) for s in steps])
         return self._settings(chosen, direction), chosen.copy(), steps
 
     def _observations(self, done: PointTable) -> Observations:
+        """This run's points, then the earlier runs' (:meth:`set_prior`)."""
+        return self._own_observations(done).concat(self._prior())
+
+    def _own_observations(self, done: PointTable) -> Observations:
+        """This run's points as the loop's observations (SI units)."""
         n = len(done)
+        if self._amplitude():
+            e = np.zeros(0)
+            amp = Amplitudes(np.array(done["frequency_hz"], float), np.array(done["vpp_v"], float),
+                             np.array(done["amplitude_m"], float),
+                             np.array(done["amplitude_sigma_m"], float))
+            return Observations(no_settings(), e, e, e, e, e, e, amp)
         direction = (np.array(done["direction"], float) if self.spec.directions
                      else np.ones(n))
         s = self._settings(np.array(done[str(self.spec.target)], float), direction)
@@ -137,16 +176,24 @@ class _Adaptive(Protocol):
                                      _rounding_n())
             else:
                 sigmas[q] = np.full(n, math.hypot(noise, _rounding_n()) if measured else 0.0)
-        return Observations(s, np.array(done["velocity_m_s"]),
-                            np.array(done["velocity_sigma_m_s"]), sigmas["preload_n"],
-                            sigmas["load_n"], offsets["preload_n"], offsets["load_n"])
+        return Observations(s, np.array(done["velocity_m_s"], float),
+                            np.array(done["velocity_sigma_m_s"], float), sigmas["preload_n"],
+                            sigmas["load_n"], offsets["preload_n"], offsets["load_n"],
+                            no_amplitudes())
 
     def _change_s(self) -> float:
         return float(self.values[self.spec.change_cost])
 
-    def _measure_s(self) -> float:
-        return float(self.values["settle_s"]) + float(self.values["window_s"]) \
-            + self._opts().overhead_s
+    def _measure_s(self, keys: np.ndarray) -> np.ndarray:
+        """The bench-time model's measurement (s) of a point at each setting of ``keys``:
+        settling, window (or record) and the overhead, without the setting's change."""
+        keys = np.atleast_1d(np.asarray(keys, float))
+        if self._amplitude():  # FrequencySweep.measure: max(settle cycles, settle_min_s) + record
+            v = self.values
+            return (np.maximum(float(v["settle_cycles"]) / keys, float(v["settle_min_s"]))
+                    + float(v["cycles"]) / keys + self._opts().overhead_s)
+        return np.full(keys.size, float(self.values["settle_s"]) + float(self.values["window_s"])
+                       + self._opts().overhead_s)
 
     # the protocol ------------------------------------------------------------------------------
     def planned_points(self) -> int:
@@ -175,8 +222,8 @@ class _Adaptive(Protocol):
         bench_s = float(done["bench_time_s"][-1]) if len(done) else 0.0
         cost = math.nan
         if index < len(coarse):
-            cost = float(bench_cost_s(np.array([coarse[index][str(self.spec.setting)]]),
-                                      current, self._measure_s(), self._change_s())[0])
+            key = np.array([coarse[index][str(self.spec.setting)]])
+            cost = float(bench_cost_s(key, current, self._measure_s(key), self._change_s())[0])
         # a coarse point the budget does not allow: the loop decides (and stops) instead
         if index < len(coarse) and (opts.budget_s is None or bench_s + cost <= opts.budget_s):
             step = dict(coarse[index])
@@ -194,8 +241,8 @@ class _Adaptive(Protocol):
             return None
         cands, keys, steps = self._candidates(done)
         d = decide(opts, self._model(), self._observations(done), self._warm(done), cands, keys,
-                   current, self._measure_s(), self._change_s(), len(done), bench_s, self.name,
-                   np.array(done[str(self.spec.target)]))
+                   current, self._measure_s(keys), self._change_s(), len(done), bench_s,
+                   self.name, np.array(done[str(self.spec.target)]))
         self.__dict__["_decision"] = d
         if d.choice is None:
             return None
@@ -223,8 +270,13 @@ class _Adaptive(Protocol):
         """The stop reason and the final estimate (the loop's fit of every point)."""
         d: Decision | None = self.__dict__.get("_decision")
         if d is None:
-            return {"adaptive_stop": "stopped before any decision (the coarse points only)"}
+            out0 = {"adaptive_stop": "stopped before any decision (the coarse points only)"}
+            if self.__dict__.get("_prior_runs"):
+                out0["adaptive_prior_runs"] = ", ".join(self.__dict__["_prior_runs"])
+            return out0
         out: dict[str, Any] = {"adaptive_stop": d.reason}
+        if self.__dict__.get("_prior_runs"):
+            out["adaptive_prior_runs"] = ", ".join(self.__dict__["_prior_runs"])
         if d.notes and d.notes[0] not in d.reason:
             out["adaptive_notes"] = "; ".join(d.notes)
         if d.estimate is not None:
@@ -290,3 +342,18 @@ def adaptive_class(name: str) -> type[Protocol]:
 def is_adaptive(parameters: dict[str, Any]) -> bool:
     """Whether a stored run's parameters are an adaptive run's."""
     return bool(parameters.get("adaptive", False))
+
+
+def run_observations(protocol: str, parameters: Mapping[str, Any], points
+                     ) -> tuple[Observations, int | None] | None:
+    """A stored run's points (a grid or an adaptive run of a protocol with an adaptive
+    declaration) as the loop's observations, with its velocity model's settling (drive
+    cycles; None for an amplitude run); None for another protocol's run."""
+    cls = ADAPTIVE_PROTOCOLS.get(protocol)
+    if cls is None or not len(points):
+        return None
+    known = {p.name for p in cls.params}
+    proto = cls.from_values({k: v for k, v in parameters.items() if k in known})
+    assert isinstance(proto, _Adaptive)
+    obs = proto._own_observations(points)
+    return obs, (None if proto._amplitude() else proto._settle_cycles())

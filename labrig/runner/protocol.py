@@ -152,7 +152,10 @@ class AdaptiveSpec:
     the sign of ``phase_deg``); ``change_cost``: the adaptive option (s) of the bench-time
     model that a change of the setting costs; ``max_points``: the default point limit. What
     a protocol's runs inform is its ``adds_to_fit`` (:class:`FitInformation`),
-    which the loop names when a target is not reachable from another protocol's points."""
+    which the loop names when a target is not reachable from another protocol's points.
+    ``observable``: what a point measures, ``"velocity"`` (``velocity_m_s`` at a force
+    setting) or ``"amplitude"`` (``amplitude_m`` at a drive frequency, ``setting``
+    ``frequency_hz``, Hz)."""
 
     setting: str | None = None
     target: str | None = None
@@ -160,6 +163,7 @@ class AdaptiveSpec:
     directions: str | None = None
     change_cost: str = ""
     max_points: int = 24
+    observable: str = "velocity"
 
 
 @dataclass(frozen=True)
