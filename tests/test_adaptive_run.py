@@ -136,7 +136,7 @@ def test_an_unreachable_target_is_named_with_the_run_that_would_help(tmp_path):
     (["run", "preload", "--sim", "--target", "k3=3%"], "--target need --adaptive"),
     (["run", "preload", "--sim", "--adaptive", "--target", "k3=300%"], "--target 'k3=300%'"),
     (["run", "preload", "--sim", "--adaptive", "--budget", "soon"], "--budget 'soon'"),
-    (["run", "amplitude_frequency", "--sim", "--adaptive"], "has no adaptive variant"),
+    (["run", "frequency_speed", "--sim", "--adaptive"], "has no adaptive variant"),
     (["campaign", "--sim", "--max-points", "3"], "--max-points need --adaptive"),
 ])
 def test_bad_adaptive_options_are_one_error_line(argv, message, tmp_path, capsys):
@@ -191,7 +191,7 @@ def test_the_budget_stops_the_run_before_a_point_it_cannot_pay_for(tmp_path, cap
     assert (tmp_path / "b-run-0001-adaptive.png").exists()
 
 
-def test_an_adaptive_campaign_makes_preload_and_mechanical_adaptive(tmp_path):
+def test_an_adaptive_campaign_makes_amplitude_preload_and_mechanical_adaptive(tmp_path):
     from labrig.campaign import run_campaign
 
     out = tmp_path / "c.h5"
@@ -205,9 +205,16 @@ def test_an_adaptive_campaign_makes_preload_and_mechanical_adaptive(tmp_path):
     with store.open(out, "r") as a:
         kinds = {r.protocol: bool(r.parameters.get("adaptive")) for r in a.runs}
         stops = {r.protocol: dict(r.summary).get("adaptive_stop", "") for r in a.runs}
-    assert kinds == {"amplitude_frequency": False, "preload": True, "mechanical": True,
+        prior = {r.protocol: dict(r.summary).get("adaptive_prior_runs", "") for r in a.runs}
+        n = {r.protocol: len(r.points) for r in a.runs}
+    assert kinds == {"amplitude_frequency": True, "preload": True, "mechanical": True,
                      "frequency_speed": False, "step_resolution": False}
     assert stops["preload"].startswith("max points (4)") and stops["mechanical"]
+    # each adaptive run fits the earlier adaptive-capable runs' points with its own
+    assert n["amplitude_frequency"] == 4 and prior["amplitude_frequency"] == ""
+    assert prior["preload"] == "run-0001 (amplitude_frequency, 4 points)"
+    assert prior["mechanical"] == ("run-0001 (amplitude_frequency, 4 points), "
+                                   f"run-0002 (preload, {n['preload']} points)")
 
 
 def test_the_report_links_the_sigma_figure_and_the_sequence(uninterrupted, bench_file, tmp_path):

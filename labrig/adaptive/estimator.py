@@ -30,13 +30,13 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from labrig.fit.model import amplitude_model_m, drive_for
+from labrig.fit.model import amplitude_model_m, contact_force_amplitude_n, drive_for
 from labrig.fit.parameters import parameter
 from labrig.physics import simulate
 from labrig.physics.params import MotorParams
 
 __all__ = ["Settings", "Amplitudes", "Observations", "Estimate", "LoopModel", "PRIOR_SIGMA",
-           "NAMES", "TARGETS", "AMPLITUDE_MODEL_REL", "repeats", "no_settings", "no_amplitudes",
+           "NAMES", "TARGETS", "AMPLITUDE_MODEL_REL", "VELOCITY_MODEL_REL", "repeats", "no_settings", "no_amplitudes",
            "no_observations"]
 
 #: the estimated parameters (motor fields), in coordinate order; the first two are the targets
@@ -70,6 +70,11 @@ JACOBIAN_STEP_FACTOR = 1.0
 HOLD_NUISANCES_BELOW = 3
 #: Levenberg-Marquardt trials per fit at most
 MAX_STEPS = 12
+#: relative model error of a velocity point, shared by the points at one setting: the loop's
+#: model averages the window's displacement from rest after ``settle_s``, the bench fits the
+#: encoder's line over it (on the embedded simulated bench they differ by 0.2-0.8 % in full
+#: contact at the paper motor's settings, 1.5-2 % near stall)
+VELOCITY_MODEL_REL = 0.005
 #: relative model error of an amplitude point, shared by the points at one frequency: the
 #: held terms (k2, damping, masses) and the drive's frequency setting
 AMPLITUDE_MODEL_REL = 0.005
@@ -113,12 +118,13 @@ def no_settings() -> Settings:
 
 @dataclass(frozen=True)
 class Amplitudes:
-    """Foot-amplitude points (``amplitude_frequency``): drive frequency (Hz) and Vpp (V) of
-    each, the measured amplitude (m) and its standard error (m); as candidates the last two
-    are empty."""
+    """Foot-amplitude points (``amplitude_frequency``): drive frequency (Hz), Vpp (V) and
+    preload reading (N; NaN: unknown) of each, the measured amplitude (m) and its standard
+    error (m); as candidates the last two are empty."""
 
     frequency_hz: np.ndarray
     vpp_v: np.ndarray
+    preload_n: np.ndarray
     amplitude_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     sigma_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
@@ -131,11 +137,12 @@ class Amplitudes:
 
     def concat(self, other: Amplitudes) -> Amplitudes:
         return Amplitudes(*(np.concatenate([getattr(self, n), getattr(other, n)])
-                            for n in ("frequency_hz", "vpp_v", "amplitude_m", "sigma_m")))
+                            for n in ("frequency_hz", "vpp_v", "preload_n", "amplitude_m",
+                                      "sigma_m")))
 
 
 def no_amplitudes() -> Amplitudes:
-    return Amplitudes(np.zeros(0), np.zeros(0))
+    return Amplitudes(np.zeros(0), np.zeros(0), np.zeros(0))
 
 
 @dataclass(frozen=True)
@@ -453,6 +460,17 @@ class LoopModel:
             jac[:, j] = (self.amplitude_m(xj, points) - a) / FD_STEP
         return a, jac
 
+    def full_contact(self, x, points: Amplitudes) -> np.ndarray:
+        """Per amplitude point, whether the motor at ``x`` keeps the contact closed there
+        (the preload above the contact-force amplitude,
+        :func:`labrig.fit.model.contact_force_amplitude_n`), where the full-contact model
+        holds: the points the fit uses, as the fit's ``amplitude_selection``. A point
+        without a preload reading counts."""
+        if not len(points):
+            return np.zeros(0, bool)
+        df = contact_force_amplitude_n(self.motor(x), points.frequency_hz, points.vpp_v)
+        return ~(np.asarray(points.preload_n, float) <= df)
+
     def amplitude_sigma_m(self, frequency_hz, measured: Amplitudes) -> np.ndarray:
         """Expected standard error (m) of a new amplitude point at each ``frequency_hz``: the
         power law in frequency through the ``measured`` points' errors (their median where
@@ -467,25 +485,26 @@ class LoopModel:
         slope, icpt = np.polyfit(np.log(mf), np.log(ms), 1)
         return np.maximum(np.exp(icpt + slope * np.log(f)), AMPLITUDE_SIGMA_FLOOR_M)
 
-    def _amplitude_linear(self, obs: Observations, x, free: np.ndarray
+    def _amplitude_linear(self, obs: Observations, x, free: np.ndarray, keep: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The amplitude points' ``(w, r, J)`` at ``x`` (as :meth:`_linear`'s): errors the
-        point's and, shared by the points at one frequency, :data:`AMPLITUDE_MODEL_REL` of the
-        model."""
+        """The amplitude points' ``(w, r, J)`` at ``x`` (as :meth:`_linear`'s), those not in
+        ``keep`` weighed 0: errors the point's and, shared by the points at one frequency,
+        :data:`AMPLITUDE_MODEL_REL` of the model."""
         amp = obs.amplitudes
         a, jac = self.amplitude_rows(x, amp)
         var = np.maximum(amp.sigma_m, AMPLITUDE_SIGMA_FLOOR_M) ** 2 \
             + _amplitude_repeats(amp) * (AMPLITUDE_MODEL_REL * a) ** 2
-        w, r, jac = _finite_rows(1.0 / var, amp.amplitude_m - a, jac)
-        return w, r, jac * free
+        w, r, jac = _finite_rows(np.where(keep, 1.0 / var, 0.0), amp.amplitude_m - a, jac)
+        return w, np.where(keep, r, 0.0), np.where(keep[:, None], jac, 0.0) * free
 
     # the fit ----------------------------------------------------------------------------------
-    def _linear(self, obs: Observations, x, free: np.ndarray
+    def _linear(self, obs: Observations, x, free: np.ndarray, keep: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """The data's linearisation at the node of ``x``: ``(w, r, J, cost)`` with ``r`` the
         residuals (m/s) at ``x`` itself, ``w`` their weights (1/(m/s)^2), ``J`` per unit ln and
         ``cost`` chi-squared plus the prior's; ``free``: 1 for a free coordinate, 0 for one
-        held (its column of ``J`` is 0)."""
+        held (its column of ``J`` is 0); ``keep``: the amplitude points fitted (None:
+        those in full contact at ``x``)."""
         x = np.asarray(x, float)
         node = self.node(x)
         t = self.table(node, obs.settings)
@@ -497,13 +516,15 @@ class LoopModel:
         # the model's unsteadiness and the force readings' share are the same for every point
         # of one setting: k points there weigh as their mean (the shared part not averaged)
         shared = t[:, _U] ** 2 + (slope * obs.sigma_preload_n) ** 2 \
-            + (t[:, _DL] * obs.sigma_load_n) ** 2
+            + (t[:, _DL] * obs.sigma_load_n) ** 2 + (VELOCITY_MODEL_REL * t[:, _V]) ** 2
         var = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S) ** 2 \
             + repeats(obs.settings) * shared
         w, r, jac = _finite_rows(1.0 / var, obs.velocity_m_s - m, t[:, _J])
         jac = jac * free
         if len(obs.amplitudes):
-            wa, ra, ja = self._amplitude_linear(obs, x, free)
+            if keep is None:
+                keep = self.full_contact(x, obs.amplitudes)
+            wa, ra, ja = self._amplitude_linear(obs, x, free, keep)
             w, r, jac = np.concatenate([w, wa]), np.concatenate([r, ra]), np.vstack([jac, ja])
         cost = float(np.sum(w * r * r) + x @ self.prior_information() @ x)
         return w, r, jac, cost
@@ -532,23 +553,35 @@ class LoopModel:
         if len(amp):  # the same 5 % floor
             tol_a = np.hypot(np.maximum(amp.sigma_m, AMPLITUDE_SIGMA_FLOOR_M),
                              0.05 * np.sqrt(np.mean(amp.amplitude_m ** 2)))
-            cost += [float(np.nansum(((amp.amplitude_m - self.amplitude_m(x, amp)) / tol_a)
-                                     ** 2)) for x in grid]
+            # a point in contact loss at a grid point counts 1 (its expected chi-squared)
+            cost += [float(np.nansum(np.where(self.full_contact(x, amp), (
+                (amp.amplitude_m - self.amplitude_m(x, amp)) / tol_a) ** 2, 1.0)))
+                for x in grid]
         return np.array(grid[int(np.argmin(cost))])
 
     def _levenberg_marquardt(self, obs: Observations, x, free: np.ndarray
                              ) -> tuple[np.ndarray, ...]:
-        """Levenberg-Marquardt over the ``free`` coordinates from ``x``: ``(x, w, r, J,
-        free)`` at the end."""
+        """Levenberg-Marquardt over the ``free`` coordinates from ``x``, the amplitude points
+        in full contact at ``x`` fitted (then, if that changed at the end, once more from
+        there): ``(x, w, r, J, free)`` at the end."""
+        keep = self.full_contact(x, obs.amplitudes)
+        out = self._lm_pass(obs, x, free, keep)
+        again = self.full_contact(out[0], obs.amplitudes)
+        if not np.array_equal(again, keep):
+            out = self._lm_pass(obs, out[0], free, again)
+        return out
+
+    def _lm_pass(self, obs: Observations, x, free: np.ndarray, keep: np.ndarray
+                 ) -> tuple[np.ndarray, ...]:
         prior = self.prior_information()
-        w, r, jac, cost = self._linear(obs, x, free)
+        w, r, jac, cost = self._linear(obs, x, free, keep)
         lam = 1e-3
         for _ in range(MAX_STEPS):
             info = jac.T @ (w[:, None] * jac) + prior
             grad = jac.T @ (w * r) - prior @ x * free
             step = np.linalg.solve(info + lam * np.diag(np.diag(info)), grad)
             x_new = np.clip(x + np.clip(step, -1.0, 1.0), self.lo, self.hi)
-            trial = self._linear(obs, x_new, free)
+            trial = self._linear(obs, x_new, free, keep)
             if trial[3] <= cost:
                 moved = float(np.max(np.abs(x_new - x)))
                 x, (w, r, jac, cost) = x_new, trial

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labrig.adaptive.criterion import best_reachable_sigma, gains, helping_runs
-from labrig.adaptive.estimator import (AMPLITUDE_MODEL_REL, VELOCITY_SIGMA_FLOOR_M_S, Amplitudes,
+from labrig.adaptive.estimator import (AMPLITUDE_MODEL_REL, VELOCITY_MODEL_REL, VELOCITY_SIGMA_FLOOR_M_S,
+                                       Amplitudes,
                                        Estimate, LoopModel, Observations, Settings, repeats)
 from labrig.adaptive.options import AdaptiveOptions
 
@@ -99,11 +100,14 @@ def candidate_rows(model: LoopModel, x, obs: Observations, candidates: Settings 
     Jacobian row (per unit ln), the point's own variance ``s2`` (averaged over repeats), the
     variance ``c2`` shared by the points at one setting (not averaged) and the points ``k``
     at the candidate's setting already. Velocity candidates (:class:`Settings`): ``s2`` the
-    run's median stated velocity variance, ``c2`` the model's unsteadiness and the force
-    readings' share ((m/s)^2); amplitude candidates (:class:`Amplitudes`): ``s2`` the power
-    law through the measured errors, ``c2`` :data:`AMPLITUDE_MODEL_REL` of the model (m^2)."""
+    run's median stated velocity variance, ``c2`` the model's unsteadiness, the force
+    readings' share and :data:`VELOCITY_MODEL_REL` of the model ((m/s)^2); amplitude candidates (:class:`Amplitudes`): ``s2`` the power
+    law through the measured errors, ``c2`` :data:`AMPLITUDE_MODEL_REL` of the model (m^2),
+    ``J`` 0 where the contact opens at ``x``."""
     if isinstance(candidates, Amplitudes):
         a, jac = model.amplitude_rows(x, candidates)
+        # where the contact opens the full-contact model does not hold: no information
+        jac = np.where(model.full_contact(x, candidates)[:, None], jac, 0.0)
         s2 = model.amplitude_sigma_m(candidates.frequency_hz, obs.amplitudes) ** 2
         counts: dict[tuple, int] = {}
         for key in obs.amplitudes.keys():
@@ -113,10 +117,10 @@ def candidate_rows(model: LoopModel, x, obs: Observations, candidates: Settings 
     n = len(candidates)
     sp = np.full(n, float(np.median(obs.sigma_preload_n)) if len(obs.settings) else 0.0)
     sl = np.full(n, float(np.median(obs.sigma_load_n)) if len(obs.settings) else 0.0)
-    _, jac, dvdf, dvdl, unsteady = model.linearise(x, candidates)
     sig = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S)
     s2 = np.full(n, float(np.median(sig)) ** 2 if sig.size else VELOCITY_SIGMA_FLOOR_M_S ** 2)
-    shared = unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2
+    v, jac, dvdf, dvdl, unsteady = model.linearise(x, candidates)
+    shared = unsteady ** 2 + (dvdf * sp) ** 2 + (dvdl * sl) ** 2 + (VELOCITY_MODEL_REL * v) ** 2
     return jac, s2, shared, repeats(candidates, obs.settings)
 
 
@@ -138,8 +142,9 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
             **{f"estimate_{n}": est.values[n] for n in names},
             "adaptive_coarse": 0.0}
     # too few points for the covariance to say anything (the reduced chi-squared needs a few
-    # degrees of freedom): go on with every target
-    few = len(obs) < min_points(model)
+    # degrees of freedom; velocity points, which carry every parameter, at least as many):
+    # go on with every target
+    few = len(obs) < min_points(model) or 0 < len(obs.settings) < min_points(model)
     if not unmet and not few:
         return Decision(None, f"targets reached after {n_done} points: {_sig_text(est)}",
                         cols, est)

@@ -142,9 +142,10 @@ class _Adaptive(Protocol):
         values = _spread(self._grid(), self._opts().candidates)
         steps = [self._step(float(v), d) for v in values for d in self._directions()]
         chosen = np.array([s[str(self.spec.setting)] for s in steps], float)
-        if self._amplitude():
-            return (Amplitudes(chosen, np.full(chosen.size, float(self.values["vpp_v"]))),
-                    chosen.copy(), steps)
+        if self._amplitude():  # at the preload the run read at its start
+            pre = float(done["preload_n"][-1]) if len(done) else math.nan
+            return (Amplitudes(chosen, np.full(chosen.size, float(self.values["vpp_v"])),
+                               np.full(chosen.size, pre)), chosen.copy(), steps)
         direction = np.array([float(s.get("direction", 1)) for s in steps])
         return self._settings(chosen, direction), chosen.copy(), steps
 
@@ -158,6 +159,7 @@ class _Adaptive(Protocol):
         if self._amplitude():
             e = np.zeros(0)
             amp = Amplitudes(np.array(done["frequency_hz"], float), np.array(done["vpp_v"], float),
+                             np.array(done["preload_n"], float),
                              np.array(done["amplitude_m"], float),
                              np.array(done["amplitude_sigma_m"], float))
             return Observations(no_settings(), e, e, e, e, e, e, amp)
