@@ -454,7 +454,15 @@ class LoopModel:
         x = np.asarray(x, float)
         a = self.amplitude_m(x, points)
         jac = np.zeros((len(points), len(NAMES)))
-        for j in range(len(NAMES)):
+        # without a tilt the amplitude is F_a |H1(k3)| with F_a = g_F V: mu and gamma do not
+        # enter (their differences are 0) and the force gain's is a (e^h - 1) / h exactly
+        closed = not self.nominal.tilt_rad
+        for j, name in enumerate(NAMES):
+            if closed and name in ("mu", "gamma"):
+                continue
+            if closed and name == "force_gain_n_per_v":
+                jac[:, j] = a * math.expm1(FD_STEP) / FD_STEP
+                continue
             xj = x.copy()
             xj[j] += FD_STEP
             jac[:, j] = (self.amplitude_m(xj, points) - a) / FD_STEP
