@@ -1,26 +1,32 @@
-"""Adaptive preload runs against today's fixed grid, over truths from the physical box
-(issue 21, benchmark; results in docs/adaptive.md).
+"""An adaptive campaign against today's fixed grids of the same runs, over truths from the
+physical box (issue 21, benchmark; results in docs/adaptive.md).
 
-Each truth is a motor TOML (``base = "paper"`` with k3 and mu changed; and the ``bench``
-preset) simulated by the embedded bench (``--sim``, the virtual clock); both designs are fitted
-from the nominal ``paper`` by the adaptive loop's estimator (:mod:`labrig.adaptive.estimator`:
-k3, mu, gamma and the force gain, the rest held at the nominal's values), so the comparison is
-of the designs:
+The runs are those that together can reach sigma(k3)/k3 <= 3 % and sigma(mu)/mu <= 3 %
+(:data:`RUNS`: amplitude_frequency, preload, mechanical, in the campaign's order). Each truth
+is a motor TOML (``base = "paper"`` with k3 and mu changed; and the ``bench`` preset)
+simulated by the embedded bench (``--sim``, the virtual clock); both designs are fitted from
+the nominal ``paper`` by the adaptive loop's estimator (:mod:`labrig.adaptive.estimator`: k3,
+mu, gamma and the force gain, the rest held at the nominal's values), so the comparison is of
+the designs:
 
-* adaptive: the adaptive preload protocol, the targets given (default sigma(k3)/k3 <= 3 % and
-  sigma(mu)/mu <= 3 %), at most 24 points;
-* fixed: today's preload grid (1-12 N in 1 N steps, both directions: 24 points), fitted on its
-  first 6, 8, ..., 24 points (the grid's order) to find where it reaches the targets.
+* adaptive: the adaptive runs in one archive, each fitting the earlier runs' points with its
+  own, the targets given (default k3=3%,mu=3%), until a run ends with them reached (the later
+  runs are not made);
+* fixed: today's grids (30 frequencies; 24 preload points, 1-12 N both directions; the
+  mechanical loads to the stall), fitted on every point up to each checkpoint in the
+  campaign's order (:data:`CHECKPOINTS`: the amplitude run whole, then preload 6, 8, ..., 24,
+  mechanical 4, 8, all) to find the first that reaches the targets.
 
 Bench time is the bench-time model's (:mod:`labrig.adaptive.loop`, defaults: a preload change
-60 s, a point 1.25 s). Printed per truth: points and modelled bench time to reach the targets
-(or not reached), the final k3 and mu with sigma and dev/sigma, and the CPU time of each
-decision (the loop's fit, the reachability and the criterion). Goals: 2x fewer points and 2x
-less bench time than the grid at the same recovery (|dev| <= 2 sigma); under 1 s per decision.
+60 s, a load change 20 s, a frequency change 2 s, each point its settle and window plus 1 s).
+Printed per truth: points and modelled bench time to reach the targets (or not reached), the
+final k3 and mu with sigma and dev/sigma against the truth, each adaptive run's stop, and the
+CPU time of each decision (the loop's fit, the reachability and the criterion;
+``time.process_time``, every thread). Goals: 2x fewer points and 2x less bench time than the
+grids at the same recovery (|dev| <= 2 sigma); under 1 s per decision.
 
 Usage: ``python benchmarks/bench_adaptive.py [--quick] [--target k3=3%,mu=3%]``
-(``--quick``: 2 truths, ``bench`` and one from the box; the 6 take ~20 min on the loaded
-2-core machine).
+(``--quick``: 2 truths, one from the box and ``bench``).
 """
 
 from __future__ import annotations
@@ -45,16 +51,18 @@ from labrig.physics.params import load_motor
 
 #: (name, motor TOML body) over the box k3 3e8-5e9 N/m, mu 0.1-0.6, and the bench preset
 TRUTHS = [
-    ("bench", 'base = "bench"\n'),
     ("k3=3e9 mu=0.4", 'base = "paper"\nk3_n_per_m = 3.0e9\nmu = 0.4\n'),
     ("k3=3e8 mu=0.15", 'base = "paper"\nk3_n_per_m = 3.0e8\nmu = 0.15\n'),
     ("k3=8e8 mu=0.5", 'base = "paper"\nk3_n_per_m = 8.0e8\nmu = 0.5\n'),
     ("k3=1.5e9 mu=0.1", 'base = "paper"\nk3_n_per_m = 1.5e9\nmu = 0.1\n'),
     ("k3=5e9 mu=0.6", 'base = "paper"\nk3_n_per_m = 5.0e9\nmu = 0.6\n'),
+    ("bench", 'base = "bench"\n'),
 ]
-PREFIXES = tuple(range(6, 25, 2))
 #: the runs of the campaign that together can reach k3 and mu, in the campaign's order
-RUNS = ("amplitude_frequency", "preload")
+RUNS = ("amplitude_frequency", "preload", "mechanical")
+#: the fixed design is fitted on every point up to each of these points of a run (the last:
+#: the whole run)
+CHECKPOINTS = {"preload": tuple(range(6, 25, 2)), "mechanical": (4, 8, 1000)}
 
 
 def timed(name: str):
@@ -96,10 +104,12 @@ def modelled_s(name: str, parameters: dict, points) -> float:
     return total
 
 
-def fixed_grids(bench: Path, out: Path) -> list:
-    """Today's grids of :data:`RUNS` (amplitude 30 frequencies, preload 24 points), the last
-    run fitted on its first 6, 8, ..., 24 points (the grid's order) with the earlier runs' all;
-    per prefix: (points, modelled bench s, estimate)."""
+def fixed_grids(bench: Path, out: Path, goals: dict[str, float]) -> tuple:
+    """Today's grids of :data:`RUNS` (amplitude 30 frequencies, preload 24 points, mechanical
+    its loads to the stall), measured in the campaign's order and fitted, from the nominal, on
+    every point up to a checkpoint (:data:`CHECKPOINTS`) until the targets are reached:
+    (points, modelled bench s, estimate, reached) at the first checkpoint reaching them, or
+    at the last."""
     from labrig.runner.engine import RunEngine
     from labrig.runner.protocol import protocol_class
 
@@ -110,39 +120,46 @@ def fixed_grids(bench: Path, out: Path) -> list:
         runs = [(r.protocol, dict(r.parameters), r.points) for r in a.runs]
     opts = AdaptiveOptions.from_values(dict(adaptive_class("preload").from_values({}).values))
     model = LoopModel(load_motor("paper"), steps_per_cycle=opts.steps_per_cycle,
-                      settle_cycles=125)  # settle_s 0.05 s at 2.5 kHz
-    first = no_observations()
+                      settle_cycles=125, with_load=True)  # settle_s 0.05 s at 2.5 kHz
+    before = no_observations()
     n0, t0 = 0, 0.0
-    for name, params, pts in runs[:-1]:
+    row: tuple = (0, 0.0, None, False)
+    for name, params, pts in runs:
+        for n in CHECKPOINTS.get(name, ()):
+            if n > len(pts) and n != CHECKPOINTS[name][-1]:
+                continue
+            p = pts.iloc[:n]
+            got = run_observations(name, params, p)
+            assert got is not None
+            est = model.fit(got[0].concat(before), None)
+            reached = all(est.sigma_rel[q] <= g for q, g in goals.items())
+            row = (n0 + len(p), t0 + modelled_s(name, params, p), est, reached)
+            if reached:
+                return row
         got = run_observations(name, params, pts)
         assert got is not None
-        first = first.concat(got[0])
+        before = before.concat(got[0])
         n0 += len(pts)
         t0 += modelled_s(name, params, pts)
-    name, params, pts = runs[-1]
-    rows = []
-    for n in PREFIXES:
-        p = pts.iloc[:n]
-        got = run_observations(name, params, p)
-        assert got is not None
-        est = model.fit(got[0].concat(first), None)
-        rows.append((n0 + len(p), t0 + modelled_s(name, params, p), est))
-    return rows
+    return row
 
 
 def adaptive(bench: Path, out: Path, target: str):
-    """The adaptive runs of :data:`RUNS` in one archive (each fits the earlier ones' points
-    with its own): (the last run's result, points and modelled bench s of all, decision
-    CPU times, stop reasons)."""
+    """The adaptive runs of :data:`RUNS` in one archive, each fitting the earlier ones' points
+    with its own, until one ends with the targets reached: (the last run's result, points and
+    modelled bench s of all, decision CPU times per protocol, stop reasons)."""
     values = {"adaptive": True, "adaptive_target": target, "adaptive_motor": "paper"}
-    results, n, t, times = [], 0, 0.0, []
+    results, n, t = [], 0, 0.0
+    times: dict[str, list[float]] = {}
     with store.locked(out) as archive, connect(bench, sim=True) as b:
         engine = AdaptiveRunEngine(b, archive, progress=False)
         for name in RUNS:
             proto = make_protocol(name, {}, values)
             proto = timed(name)(values=proto.values)
             results.append(engine.run(proto))
-            times += proto.__dict__.get("_times", [])
+            times[name] = proto.__dict__.get("_times", [])
+            if str(results[-1].summary.get("adaptive_stop", "")).startswith("targets reached"):
+                break
     with store.open(out, "r") as a:
         for r in a.runs:
             n += len(r.points)
@@ -169,14 +186,15 @@ def main(argv: list[str] | None = None) -> None:
     quick = "--quick" in argv
     target = argv[argv.index("--target") + 1] if "--target" in argv else "k3=3%,mu=3%"
     goals = parse_targets(target)
-    truths = TRUTHS[:2] if quick else TRUTHS
+    truths = [TRUTHS[0], TRUTHS[-1]] if quick else TRUTHS
     print(f"adaptive {' + '.join(RUNS)} vs their fixed grids, targets {target} (relative 1 "
           "sigma), "
           f"{len(truths)} truths{' (--quick)' if quick else ''}; bench time from the model; "
           "both fitted from paper by the loop's estimator (k3, mu, gamma, force gain)")
     print(f"{'truth':<17} {'design':<9} {'points':>6} {'bench s':>8} {'reached':>7} "
           f"{'k3':>10} {'s(k3)%':>7} {'dev':>6} {'mu':>7} {'s(mu)%':>7} {'dev':>6}")
-    ratios_n, ratios_t, decisions = [], [], []
+    ratios_n, ratios_t = [], []
+    decisions: dict[str, list[float]] = {}
     recovered = {"adaptive": [], "fixed": []}
     for name, body in truths:
         with tempfile.TemporaryDirectory() as tmp:
@@ -184,17 +202,17 @@ def main(argv: list[str] | None = None) -> None:
             bench = bench_file(folder, body)
             truth = load_motor(folder / "truth.toml")
             res, n_a, t_a, times, stops = adaptive(bench, folder / "adaptive.h5", target)
-            grid = fixed_grids(bench, folder / "grid.h5")
-        decisions += times
+            n_g, t_g, est, reached = fixed_grids(bench, folder / "grid.h5", goals)
+        for k, v in times.items():
+            decisions.setdefault(k, []).extend(v)
+        every = [x for v in times.values() for x in v]
         s = res.summary
         ok = str(s.get("adaptive_stop", "")).startswith("targets reached")
         vals = {q: float(s.get(f"adaptive_{q}", math.nan)) for q in ("k3_n_per_m", "mu")}
         sigs = {q: float(s.get(f"adaptive_sigma_{q}", math.nan)) for q in ("k3_n_per_m", "mu")}
-        dec = (f"decision CPU s mean {np.mean(times):.2f} max {np.max(times):.2f}"
-               if times else "")
+        dec = (f"decision CPU s mean {np.mean(every):.2f} max {np.max(every):.2f}"
+               if every else "")
         _row(name, "adaptive", n_a, t_a, str(ok), vals, sigs, truth, dec)
-        reached = [r for r in grid if all(r[2].sigma_rel[q] <= g for q, g in goals.items())]
-        n_g, t_g, est = reached[0] if reached else grid[-1]
         sig_g = {q: est.sigma_rel[q] * est.values[q] for q in ("k3_n_per_m", "mu")}
         _row("", "fixed", n_g, t_g, str(bool(reached)), est.values, sig_g, truth,
              "" if reached else f"(all {n_g} points)")
@@ -217,10 +235,15 @@ def main(argv: list[str] | None = None) -> None:
               f"{sum(recovered['fixed'])} of {len(ratios_n)}")
     else:
         print("no truth where both designs reached the targets")
-    if decisions:
-        print(f"decision CPU time per point over all runs: mean {np.mean(decisions):.2f} s, "
-              f"median {np.median(decisions):.2f} s, max {np.max(decisions):.2f} s "
-              f"({len(decisions)} decisions; goal < 1 s)")
+    every = [x for v in decisions.values() for x in v]
+    if every:
+        print(f"decision CPU time per point over all runs: mean {np.mean(every):.2f} s, "
+              f"median {np.median(every):.2f} s, max {np.max(every):.2f} s "
+              f"({len(every)} decisions; goal < 1 s)")
+        for k, v in decisions.items():
+            if v:
+                print(f"  {k}: mean {np.mean(v):.2f} s, median {np.median(v):.2f} s, max "
+                      f"{np.max(v):.2f} s ({len(v)} decisions)")
 
 
 if __name__ == "__main__":

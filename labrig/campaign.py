@@ -162,8 +162,9 @@ def run_campaign(bench_file: str | Path | None = None, *, sim: bool | None = Non
     stderr), False or ``"none"``. ``overrides`` maps a protocol name to parameter values
     (validated before anything starts); ``extra_observers``: more run engine subscribers (e.g.
     the live view's); ``adaptive``: the ``adaptive_*`` values (:mod:`labrig.adaptive`) that make
-    the protocols with an adaptive variant (preload, mechanical) choose their points from the
-    fit; one with a ``plan`` attribute (a dict) gets the planned points per
+    the protocols with an adaptive variant (amplitude_frequency, preload, mechanical) choose
+    their points from the fit of their own and the earlier runs' points; one with a ``plan``
+    attribute (a dict) gets the planned points per
     protocol, one with a ``stage(name, detail)`` method the campaign's stages after the runs
     (:data:`STAGES`: ``fitting``, its detail the fit's own stage, then ``report``, ``done``).
     """

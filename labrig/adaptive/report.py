@@ -20,18 +20,19 @@ def _pct(x: float) -> str:
 
 
 def sequence_lines(points: pd.DataFrame, key: str) -> list[str]:
-    """The points in the order chosen: setting (the column ``key``, N), how it was chosen, the
-    criterion per second, sigma(k3)/k3 and sigma(mu)/mu when it was chosen, the bench time
-    after it (clock and model)."""
-    label = key.removesuffix("_target_n")
-    head = (f"{'#':>3} {label + ' N':>10} {'dir':>4} {'how':<9} {'crit/s':>9} "
+    """The points in the order chosen: setting (the column ``key``, N or Hz), how it was
+    chosen, the criterion per second, sigma(k3)/k3 and sigma(mu)/mu when it was chosen, the
+    bench time after it (clock and model)."""
+    label = key.removesuffix("_target_n") + " N" if key.endswith("_n") else \
+        key.removesuffix("_hz") + " Hz"
+    head = (f"{'#':>3} {label:>12} {'dir':>4} {'how':<9} {'crit/s':>9} "
             f"{'s(k3)/k3':>9} {'s(mu)/mu':>9} {'bench s':>8} {'model s':>8}")
     lines = [head]
     for i, r in enumerate(points.to_dict("records")):
         how = _HOW.get(int(r["adaptive_coarse"]), "?")
         crit = r["criterion_per_s"]
         direction = f"{int(r['direction']):+d}" if "direction" in r else ""
-        lines.append(f"{i + 1:>3} {r[key]:>10.4g} {direction:>4} {how:<9} "
+        lines.append(f"{i + 1:>3} {r[key]:>12.4g} {direction:>4} {how:<9} "
                      f"{'' if not math.isfinite(crit) else f'{crit:.3g}':>9} "
                      f"{_pct(r['sigma_rel_k3']):>9} {_pct(r['sigma_rel_mu']):>9} "
                      f"{r['bench_time_s']:>8.1f} {r['bench_time_model_s']:>8.0f}")

@@ -145,9 +145,10 @@ class FitInformation:
 @dataclass(frozen=True)
 class AdaptiveSpec:
     """A protocol's adaptive declaration (``Protocol.adaptive``, read by :mod:`labrig.adaptive`,
-    docs/adaptive.md). ``setting``: the step key of the manual setting the loop chooses, a model input
-    (``preload_n`` or ``load_n``, N); ``target``: the column recording that setting's target;
-    ``allowed``: the protocol's method giving the values its range allows (N, ascending);
+    docs/adaptive.md). ``setting``: the step key of the setting the loop chooses, a model input
+    (``preload_n`` or ``load_n``, N; ``frequency_hz``, Hz); ``target``: the column recording
+    that setting's target; ``allowed``: the protocol's method giving the values its range
+    allows (ascending);
     ``directions``: the protocol's method giving the directions measured at each (None: one,
     the sign of ``phase_deg``); ``change_cost``: the adaptive option (s) of the bench-time
     model that a change of the setting costs; ``max_points``: the default point limit. What
