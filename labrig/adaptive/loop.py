@@ -145,6 +145,17 @@ def decide(opts: AdaptiveOptions, model: LoopModel, obs: Observations, x_warm,
     # degrees of freedom; velocity points, which carry every parameter, at least as many):
     # go on with every target
     few = len(obs) < min_points(model) or 0 < len(obs.settings) < min_points(model)
+    if not unmet and not few and x_warm is not None:
+        # confirmed from the nominal-start scan: the linearisation at the warm estimate's node
+        # can claim information a fit from elsewhere does not see (a point at a stick-slip
+        # threshold); unconfirmed, the decision is made at the scan's fit
+        fresh = model.fit(obs, None)
+        if any(fresh.sigma_rel[t] > g for t, g in opts.targets.items()):
+            est = fresh
+            sig = est.sigma_rel
+            unmet = [t for t, g in opts.targets.items() if sig[t] > g]
+            cols.update({"sigma_rel_k3": sig["k3_n_per_m"], "sigma_rel_mu": sig["mu"],
+                         **{f"estimate_{n}": est.values[n] for n in names}})
     if not unmet and not few:
         return Decision(None, f"targets reached after {n_done} points: {_sig_text(est)}",
                         cols, est)
