@@ -145,14 +145,18 @@ class FitInformation:
 @dataclass(frozen=True)
 class AdaptiveSpec:
     """A protocol's adaptive declaration (``Protocol.adaptive``, read by :mod:`labrig.adaptive`,
-    docs/adaptive.md). ``setting``: the step key of the manual setting the loop chooses, a model input
-    (``preload_n`` or ``load_n``, N); ``target``: the column recording that setting's target;
-    ``allowed``: the protocol's method giving the values its range allows (N, ascending);
+    docs/adaptive.md). ``setting``: the step key of the setting the loop chooses, a model input
+    (``preload_n`` or ``load_n``, N; ``frequency_hz``, Hz); ``target``: the column recording
+    that setting's target; ``allowed``: the protocol's method giving the values its range
+    allows (ascending);
     ``directions``: the protocol's method giving the directions measured at each (None: one,
     the sign of ``phase_deg``); ``change_cost``: the adaptive option (s) of the bench-time
     model that a change of the setting costs; ``max_points``: the default point limit. What
     a protocol's runs inform is its ``adds_to_fit`` (:class:`FitInformation`),
-    which the loop names when a target is not reachable from another protocol's points."""
+    which the loop names when a target is not reachable from another protocol's points.
+    ``observable``: what a point measures, ``"velocity"`` (``velocity_m_s`` at a force
+    setting) or ``"amplitude"`` (``amplitude_m`` at a drive frequency, ``setting``
+    ``frequency_hz``, Hz)."""
 
     setting: str | None = None
     target: str | None = None
@@ -160,6 +164,7 @@ class AdaptiveSpec:
     directions: str | None = None
     change_cost: str = ""
     max_points: int = 24
+    observable: str = "velocity"
 
 
 @dataclass(frozen=True)
