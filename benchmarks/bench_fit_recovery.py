@@ -27,7 +27,8 @@ import time
 import numpy as np
 from scipy.stats import qmc
 
-from labrig.fit import fit_archive
+from labrig import store
+from labrig.fit import FitOptions, fit_archive, fit_data, load_fit_data
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics import longitudinal
 from labrig.physics.kinematics import StackDrive
@@ -79,6 +80,13 @@ def main(n: int = 12, only: tuple[str, ...] = ()) -> None:
           f"{'dev/σ':>7}  {'verdict':<15} {'χ²/ν':>6} {'terms kept':<28} {'wall s':>6} "
           f"{'cpu s':>6}")
     with tempfile.TemporaryDirectory() as tmp:
+        # compile the kernels before the first timed fit (numba's cache may be cold)
+        warm = os.path.join(tmp, "warm.h5")
+        write_synthetic_campaign(warm, paper, _spec(paper), seed=11)
+        with store.open(warm) as a:
+            fit_data(load_fit_data(a, motor="paper"), FitOptions(
+                max_passes=1, max_nfev=1, search_points=2, search_starts=1,
+                search_refine_nfev=1))
         for name, changes in truths(n):
             if only and name not in only:
                 continue

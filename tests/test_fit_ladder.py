@@ -22,6 +22,8 @@ from labrig.fit.model import drive_for
 from labrig.fit.parameters import PARAMETERS, term_names
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics import simulate
+from labrig.physics.kinematics import StackDrive
+from labrig.physics.longitudinal import contact_force_amplitude_n
 from labrig.physics.params import load_motor
 
 PAPER = load_motor("paper")
@@ -114,6 +116,37 @@ def test_the_ladder_adds_no_term_the_bench_lacks(tmp_path):
 
 
 @pytest.mark.timeout(1200)
+def test_a_drive_end_mass_off_nominal_widens_the_errors_instead_of_biasing_them(tmp_path):
+    """lhs-03 of benchmarks/bench_fit_recovery.py: m1 3.3 g where the fit holds the paper's
+    10 g. Before the mass was probed, k3 came out identified 5.1 sigma and the force gain 8.9
+    sigma from the truth (k3 and the force gain mimic the lighter foot), their errors being
+    those with m1 known. Now their errors include what moving m1 changes (over 1.5 times the
+    errors with m1 held), no parameter is identified more than 3 sigma off, and the probe at
+    3 g moves k3 and the force gain towards the truth."""
+    path = tmp_path / "light-foot.h5"
+    truth = PAPER.replace(k3_n_per_m=4.787e8, mu=0.5031, gamma=1.973, force_gain_n_per_v=0.07424,
+                          rail_friction_n=0.0597, m1_kg=0.00332)
+    df = contact_force_amplitude_n(truth, StackDrive.symmetric(2500, 100, 50))
+    write_synthetic_campaign(path, truth, SyntheticCampaign(
+        mechanical_preload_n=round(max(1.2 * df, 2.0), 1), measure_cycles=100), seed=11)
+    result = fit_archive(path, motor="paper", write=False, allow_poor=True)
+    assert "m1_kg" not in result.parameters  # held, never fitted nor reported as a row
+    for n, p in result.parameters.items():
+        if p.identified and p.truth is not None and p.role != "held":
+            assert abs(p.value - p.truth) <= 3.0 * p.std_error, (n, p.value, p.truth,
+                                                                  p.std_error)
+    held_m1 = np.sqrt(np.diag(np.asarray(result.info["covariance"], float)))  # m1 known
+    for n in ("k3_n_per_m", "force_gain_n_per_v"):
+        i = result.names.index(n)
+        assert result.parameters[n].std_error > 1.5 * held_m1[i], (n, held_m1[i])
+    probe = min(result.info["held_probes"], key=lambda q: q["value"])
+    assert probe["name"] == "m1_kg" and probe["value"] == pytest.approx(0.003)
+    for n in ("k3_n_per_m", "force_gain_n_per_v"):
+        p = result.parameters[n]
+        assert abs(probe["estimate"][n] - p.truth) < abs(p.value - p.truth), (n, probe)
+
+
+@pytest.mark.timeout(1200)
 def test_errors_larger_than_the_scatter_warn_and_do_not_fail(tmp_path):
     path = tmp_path / "overstated.h5"
     write_synthetic_campaign(path, PAPER.replace(k3_n_per_m=1.5e9), SPEC, seed=6)
@@ -158,3 +191,29 @@ def test_fit_options_on_the_command_line_are_checked_before_any_work(tmp_path):
     assert done.returncode == 2
     assert json.loads(done.stdout) == {"error": f"no archive at {tmp_path / 'none.h5'}",
                                        "exit_status": 2}
+
+
+def test_a_trajectory_run_once_is_taken_from_the_cache_bit_for_bit():
+    """VelocityGroups remembers each trajectory (motor, row, preload, load, settings): asked
+    again, alone or in another batch, it returns the same numbers without simulating."""
+    import pandas as pd
+    from labrig.fit.model import SimSettings, VelocityGroups
+
+    table = pd.DataFrame({"frequency_hz": 2500.0, "vpp_v": 100.0, "offset_v": 50.0,
+                          "direction": 1, "preload_n": [3.0, 5.0, 8.0], "load_n": 0.0,
+                          "velocity_m_s": 2e-3, "window_cycles": 10})
+    settings = SimSettings((10,), None, 200)
+    other = PAPER.replace(k3_n_per_m=1e9)
+    groups = VelocityGroups(table)
+    both = groups.velocities_many([PAPER, other], settings)
+    n = groups.trajectories
+    assert n == 6
+    again = groups.velocities(other, settings, rows=np.array([0, 2]))[0]
+    assert groups.trajectories == n  # nothing simulated
+    fresh = VelocityGroups(table).velocities(other, settings, rows=np.array([0, 2]))[0]
+    assert np.array_equal(again[[0, 2]], fresh[[0, 2]]) and np.isnan(again[1])
+    assert np.array_equal(again[[0, 2]], both[1][[0, 2]])
+    # another preload is another trajectory
+    groups.velocities(other, settings, variants=[(table["preload_n"].to_numpy() + 0.1,
+                                                  table["load_n"].to_numpy())])
+    assert groups.trajectories == n + 3

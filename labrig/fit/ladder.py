@@ -30,6 +30,7 @@ needs a significance level per step and its chi-squared law fails for a term at 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import math
@@ -45,13 +46,16 @@ from labrig.fit.passes import run_passes
 from labrig.fit.problem import Problem
 from labrig.fit.statistics import covariance
 
-__all__ = ["LadderStep", "run_ladder", "bic", "held_term_covariances"]
+__all__ = ["LadderStep", "run_ladder", "bic", "held_term_covariances", "held_row_probes",
+           "probe_errors"]
 
 log = logging.getLogger("labrig.fit")
 
 #: local passes and evaluations per pass of a ladder step (it starts at the optimum below it)
 LADDER_PASSES = 2
 LADDER_NFEV = 15
+#: Gauss-Newton iterations of a held row's probe (:func:`held_row_probes`), the Jacobian frozen
+PROBE_ITERATIONS = 2
 
 
 @dataclass(frozen=True)
@@ -85,22 +89,23 @@ def _chi2(problem: Problem, x: np.ndarray) -> float:
 
 
 def _screen(par: Parametrisation, problem: Problem, x: np.ndarray, terms: list[int],
-            jac_free: np.ndarray | None = None
+            jac_free: np.ndarray | None = None, held: tuple[int, ...] | list[int] = ()
             ) -> tuple[dict[int, float], np.ndarray | None, np.ndarray | None]:
     """Linearised chi-squared reduction of freeing each term (module docstring, item 1), and
-    the Jacobians it used (free columns, term columns); ``jac_free``: the free columns'
-    Jacobian at ``x`` if already at hand (the statistics')."""
-    if not terms or problem.n_amp + problem.n_vel == 0:
+    the Jacobians it used (free columns, columns of ``terms`` then of ``held``: the ``held``
+    rows, in the same batched run, for :func:`held_term_covariances`); ``jac_free``: the free
+    columns' Jacobian at ``x`` if already at hand (the statistics')."""
+    if not (terms or held) or problem.n_amp + problem.n_vel == 0:
         return {}, None, None
     r = problem.residual(x)
-    cols = problem.jacobian(x, phys=np.array(terms))
+    cols = problem.jacobian(x, phys=np.array(list(terms) + list(held), dtype=int))
     if jac_free is not None:
         jf = jac_free
     else:
         jf = problem.jacobian(x) if problem.idx.size else np.zeros((r.size, 0))
     u = problem.split(x)
     lo, hi = par.bounds()
-    out = {}
+    out: dict[int, float] = {}
     for c, j in enumerate(terms):
         col = cols[:, c]
         if jf.shape[1]:
@@ -122,10 +127,12 @@ def _screen(par: Parametrisation, problem: Problem, x: np.ndarray, terms: list[i
 def held_term_covariances(par: Parametrisation, free: np.ndarray, terms: list[int],
                           jac_free: np.ndarray, jac_terms: np.ndarray, chi2: float
                           ) -> dict[int, np.ndarray]:
-    """Per held term ``j``: the covariance of the coordinates (``par.n`` square; the free ones
-    and ``j``) had ``j`` been freed as well, from the Jacobians at the optimum (scaled by the
-    reduced chi-squared when above 1). A term the data do not demand is not thereby known: a
-    parameter whose error grows past its limit with such a term free cannot be told from it
+    """Per held coordinate ``j`` (a ladder term left out, or a ``held`` row such as the
+    drive-end mass): the covariance of the coordinates (``par.n`` square; the free ones and
+    ``j``) had ``j`` been freed as well, from the Jacobians at the optimum (``jac_terms``: one
+    column per entry of ``terms``; scaled by the reduced chi-squared when above 1). A term the
+    data do not demand, or a mass the bench does not measure, is not thereby known: a parameter
+    whose error grows past its limit with it free cannot be told from it
     (:func:`labrig.fit.procedure.fit_data`'s verdicts)."""
     idx = [int(i) for i in np.flatnonzero(free)]
     n, k = jac_free.shape[0], len(idx) + 1
@@ -163,15 +170,17 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
     wanted = opts.terms if opts.terms is not None else tuple(
         q.name for q in par.table if q.role == "term")
     remaining = [names.index(t) for t in wanted if t in names and not free[names.index(t)]]
+    # held rows (not ladder steps): their columns come with each screen's batched run
+    held_rows = [j for j, q in enumerate(par.table) if q.role == "held" and not free[j]]
     # a rung starts at the optimum below it: fewer passes and evaluations than the base fit
     step_opts = dataclasses.replace(opts, max_passes=min(opts.max_passes, LADDER_PASSES),
                                     max_nfev=min(opts.max_nfev, LADDER_NFEV))
     log.info("model ladder: base chi2 %.4g, %d points, %d free, BIC %.4g", chi2, n, k, current)
     last: tuple | None = None  # the last screen (made at the kept model's optimum)
     while remaining:
-        predicted, jf, jt = _screen(par, problem, x, remaining, jac_free)
+        predicted, jf, jt = _screen(par, problem, x, remaining, jac_free, held_rows)
         jac_free = None  # valid at the base optimum only
-        last = (list(remaining), jf, jt, _chi2(problem, x))
+        last = (list(remaining) + held_rows, jf, jt, _chi2(problem, x))
         best = max(remaining, key=lambda j: predicted.get(j, 0.0))
         gain = predicted.get(best, 0.0)
         threshold = math.log(max(n, 1)) + opts.ladder_min_delta_bic
@@ -210,7 +219,84 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
         x, problem = x2, prob2
         fitted = (x2, prob2, ar2, vr2)
         last = None
+    if last is None and held_rows:  # every term kept: the held rows' columns at the optimum
+        _, jf, jt = _screen(par, problem, x, [], None, held_rows)
+        last = (held_rows, jf, jt, _chi2(problem, x))
     held = {}
     if last is not None and last[1] is not None and last[2] is not None:
         held = held_term_covariances(par, free, last[0], last[1], last[2], last[3])
     return u, free, fitted, steps, held
+
+
+def _probe_values(par: Parametrisation, j: int, u_held: float) -> list[float]:
+    """Coordinates at which held row ``j`` (held at ``u_held``) is probed: each bound that
+    differs from it, and the midpoint between the two (geometric for a log row)."""
+    lo, hi = par.bounds()
+    out = []
+    for b in (lo[j], hi[j]):
+        if abs(b - u_held) > 1e-9:
+            out += [0.5 * (b + u_held), float(b)]
+    return out
+
+
+def held_row_probes(par: Parametrisation, problem: Problem, x: np.ndarray,
+                    jac_free: np.ndarray, free: np.ndarray) -> list[dict[str, Any]]:
+    """Each ``held`` row (the drive-end mass) moved to the probes of :func:`_probe_values` with
+    the free coordinates refitted, by Gauss-Newton steps with the optimum's Jacobian
+    ``jac_free`` frozen (selection and effective errors held). A secant where
+    :func:`held_term_covariances` takes the tangent: the model is far from linear in the mass
+    (the foot's free mode moves through the drive band), and a better optimum can lie a factor
+    3 away while the tangent says the data fix the mass to a few per cent. Returns per probe
+    ``{"row": j, "u": coordinates at the probe's optimum, "delta_chi2": its chi-squared minus
+    the optimum's}``."""
+    held_rows = [j for j, q in enumerate(par.table) if q.role == "held" and not free[j]]
+    if not held_rows or problem.n_amp + problem.n_vel == 0 or jac_free.shape[1] == 0:
+        return []
+    r0 = problem.residual(x)
+    chi0 = float(r0 @ r0)
+    lo, hi = problem.bounds()
+    out = []
+    for j in held_rows:
+        for uj in _probe_values(par, j, float(problem.u_base[j])):
+            q = copy.copy(problem)
+            q.u_base = problem.u_base.copy()
+            q.u_base[j] = uj
+            q._cache = None
+            xb = np.asarray(x, float).copy()
+            r = q.residual(xb)
+            c = float(r @ r)
+            for _ in range(PROBE_ITERATIONS):
+                xn = np.clip(xb - np.linalg.lstsq(jac_free, r, rcond=None)[0], lo, hi)
+                rn = q.residual(xn)
+                cn = float(rn @ rn)
+                if not cn < c:
+                    break
+                gain = c - cn
+                xb, r, c = xn, rn, cn
+                if gain < 0.1:
+                    break
+            out.append({"row": j, "u": q.split(xb), "delta_chi2": c - chi0})
+            log.info("held %s probed at %.4g %s: chi2 %+.3g against the optimum",
+                     par.names[j], par.values(q.split(xb))[par.names[j]], par.table[j].unit,
+                     c - chi0)
+    return out
+
+
+def probe_errors(par: Parametrisation, u: np.ndarray, sigma: np.ndarray, names: list[str],
+                 probes: list[dict[str, Any]]) -> dict[int, np.ndarray]:
+    """Per held row: the errors of ``names`` (``sigma`` at the optimum ``u``) widened by its
+    probes, ``sqrt(sigma^2 + delta^2 / max(delta_chi2, 1))`` with ``delta`` the parameter's
+    shift to the probe's optimum (the largest over the row's probes). For a model linear in the
+    row this is exactly the error with the row free (``delta / sqrt(delta_chi2)`` is the shift
+    per standard error of the row); a probe the data cannot tell from the optimum
+    (``delta_chi2 <= 1``, or below 0: a better optimum) widens each error to at least its
+    shift."""
+    at = par.values(u)
+    out: dict[int, np.ndarray] = {}
+    for pr in probes:
+        v = par.values(pr["u"])
+        delta = np.array([v[n] - at[n] if n in v else 0.0 for n in names])
+        wide = np.sqrt(np.asarray(sigma, float) ** 2 + delta ** 2 / max(pr["delta_chi2"], 1.0))
+        j = pr["row"]
+        out[j] = wide if j not in out else np.maximum(out[j], wide)
+    return out

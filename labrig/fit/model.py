@@ -131,7 +131,10 @@ class Parametrisation:
         """Physical values of the fitted and derived parameters at ``u``."""
         u = np.asarray(u, dtype=float)
         out = {q.name: q.from_u(float(u[j]), self.start[q.name]) for j, q in enumerate(self.table)}
-        k3_motor = self.base.replace(k3_n_per_m=out.get("k3_n_per_m", self.base.k3_n_per_m))
+        # |H1(f_ref)| at k3 and at the held rows' values (the drive-end mass moves the mode)
+        k3_motor = self.base.replace(k3_n_per_m=out.get("k3_n_per_m", self.base.k3_n_per_m),
+                                     **{q.motor_field: out[q.name] for q in self.table
+                                        if q.role == "held" and q.motor_field})
         if "foot_gain_m_per_v" in out:
             out["force_gain_n_per_v"] = out["foot_gain_m_per_v"] / float(
                 _h1_abs(k3_motor, self.reference_hz))
@@ -307,6 +310,10 @@ class SimSettings:
     steps_per_cycle: int
 
 
+#: trajectories a :class:`VelocityGroups` remembers before it forgets them all
+CACHE_TRAJECTORIES = 20000
+
+
 class VelocityGroups:
     """The velocity points split into drive groups (frequency, Vpp, offset, direction and
     measurement window in drive cycles); each group is simulated as one batch per parameter
@@ -333,6 +340,8 @@ class VelocityGroups:
         self.start_m_s = velocity["velocity_m_s"].to_numpy(float)
         self.calls = 0
         self.trajectories = 0
+        #: trajectories already run: key -> (velocity m/s, unsteadiness m/s)
+        self._cache: dict[tuple, tuple[float, float]] = {}
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -406,29 +415,50 @@ class VelocityGroups:
 
     def _grouped_halves(self, jobs: list, settings: SimSettings, measure_cycles: int | None,
                         step_factor: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """:meth:`_grouped` and each job's unsteadiness (:func:`steady_velocity_halves`)."""
+        """:meth:`_grouped` and each job's unsteadiness (:func:`steady_velocity_halves`). A
+        trajectory already run (same motor, row, preload, load and settings) is taken from the
+        cache instead: each trajectory of a batch is independent of the others (bit for bit),
+        and a fit asks for many twice (the model at a pass's end and at the next one's start,
+        a Jacobian's steps at the optimum and the statistics' central ones)."""
         n = len(self.table)
         outs = [np.full(n, np.nan) for _ in jobs]
         unsteady = [np.full(n, np.nan) for _ in jobs]
+        if len(self._cache) > CACHE_TRAJECTORIES:
+            self._cache.clear()
         for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
             parts = [idx_g if r is None else idx_g[np.isin(idx_g, r)] for *_, r in jobs]
             if sum(a.size for a in parts) == 0:
                 continue
-            motors = [job[0] for job, a in zip(jobs, parts) for _ in range(a.size)]
-            pre = np.concatenate([np.asarray(job[1], float)[a] for job, a in zip(jobs, parts)])
-            lo = np.concatenate([np.asarray(job[2], float)[a] for job, a in zip(jobs, parts)])
-            start = np.concatenate([self.start_m_s[a] for a in parts])
-            v, du = steady_velocity_halves(
-                motors, drive, np.maximum(pre, 0.0), lo, start,
-                settle_cycles=settings.settle_cycles[g],
-                measure_cycles=measure_cycles or settings.measure_cycles or self.windows[g],
-                steps_per_cycle=settings.steps_per_cycle, step_factor=step_factor)
-            self.calls += 1
-            self.trajectories += int(pre.size)
+            setting = (g, settings.settle_cycles[g],
+                       measure_cycles or settings.measure_cycles or self.windows[g],
+                       settings.steps_per_cycle, float(step_factor))
+            keys: list[tuple] = []  # per trajectory
+            todo: dict[tuple, int] = {}  # new keys -> position in the batch
+            where: list[tuple[MotorParams, int, float, float]] = []
+            for job, a in zip(jobs, parts):
+                pre_j = np.maximum(np.asarray(job[1], float)[a], 0.0)
+                lo_j = np.asarray(job[2], float)[a]
+                for i, f, w in zip(a, pre_j, lo_j):
+                    key = (job[0], int(i), float(f), float(w)) + setting
+                    keys.append(key)
+                    if key not in self._cache and key not in todo:
+                        todo[key] = len(where)
+                        where.append((job[0], int(i), float(f), float(w)))
+            if where:
+                v, du = steady_velocity_halves(
+                    [q[0] for q in where], drive, np.array([q[2] for q in where]),
+                    np.array([q[3] for q in where]), self.start_m_s[[q[1] for q in where]],
+                    settle_cycles=setting[1], measure_cycles=setting[2],
+                    steps_per_cycle=setting[3], step_factor=step_factor)
+                self.calls += 1
+                self.trajectories += len(where)
+                for key, k in todo.items():
+                    self._cache[key] = (float(v[k]), float(du[k]))
             k0 = 0
             for k, a in enumerate(parts):
-                outs[k][a] = v[k0:k0 + a.size]
-                unsteady[k][a] = du[k0:k0 + a.size]
+                got = [self._cache[key] for key in keys[k0:k0 + a.size]]
+                outs[k][a] = [q[0] for q in got]
+                unsteady[k][a] = [q[1] for q in got]
                 k0 += a.size
         return outs, unsteady
 

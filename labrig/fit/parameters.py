@@ -30,8 +30,11 @@ class FitParameter:
     are factors on the nominal value (``(0.1, 10)``: a decade either side) rather than absolute;
     ``role``: ``interest`` or ``nuisance`` (fitted in every model), ``term`` (a term a real
     bench adds: held at the nominal motor's value in the base model and freed by one step of
-    the model ladder, :mod:`labrig.fit.ladder`, kept only when the data demand it), or
-    ``derived`` (in :data:`DERIVED`); ``scale``: typical
+    the model ladder, :mod:`labrig.fit.ladder`, kept only when the data demand it), ``held``
+    (a physical quantity the model holds at the motor's value and the bench does not measure:
+    never fitted nor a ladder step, but the fitted parameters' errors are widened as if it were
+    free, :func:`labrig.fit.ladder.held_term_covariances`), or ``derived`` (in
+    :data:`DERIVED`); ``scale``: typical
     step of the coordinate (log: fraction; linear: in the unit), which is also the optimiser's
     ``x_scale``; ``fd_step``: forward-difference step of the coordinate; ``max_rel_error``:
     identified only while ``sigma <= max_rel_error |value|`` (and no ``|correlation| > 0.99``);
@@ -56,9 +59,9 @@ class FitParameter:
         if self.transform not in ("log", "linear"):
             raise ValueError(f"FitParameter {self.name}: transform {self.transform!r} is not "
                              "'log' or 'linear'")
-        if self.role not in ("interest", "nuisance", "derived", "term"):
+        if self.role not in ("interest", "nuisance", "derived", "term", "held"):
             raise ValueError(f"FitParameter {self.name}: role {self.role!r} is not 'interest', "
-                             "'nuisance', 'derived' or 'term'")
+                             "'nuisance', 'derived', 'term' or 'held'")
         lo, hi = self.bounds
         if not lo < hi or (self.transform == "log" and lo <= 0):
             raise ValueError(f"FitParameter {self.name}: bounds {self.bounds} must be lo < hi "
@@ -135,6 +138,13 @@ PARAMETERS: tuple[FitParameter, ...] = (
     FitParameter("tilt_rad", "rad", "linear", (-0.03, 0.03), "term", 0.002, 0.25,
                  max_rel_error=0.25, search=False, motor_field="tilt_rad",
                  doc="tilt of the stator axis against the mover's normal (assembly error)"),
+    # held at the motor's value, never fitted (no physical basis as a free term), but not known
+    # either: the fitted parameters' errors are widened as if it were free (labrig.fit.ladder);
+    # bounds 0.3-1 x the lumped value (issue 17's box: 3-10 g for the paper's 10 g)
+    FitParameter("m1_kg", "kg", "log", (0.3, 1.0), "held", 0.1, 0.05, bounds_relative=True,
+                 search=False, motor_field="m1_kg",
+                 doc="effective drive-end mass m1 (Eq. 5): the foot, the stack end and the "
+                     "part of the stack that moves with them; not measured"),
 )
 
 #: derived parameters (reported, not fitted): g_F = foot_gain / |H1(f_ref; k3)|
@@ -173,5 +183,6 @@ def parameter(name: str, table: tuple[FitParameter, ...] = PARAMETERS) -> FitPar
 
 
 def motor_fields(table: tuple[FitParameter, ...] = PARAMETERS) -> tuple[str, ...]:
-    """Motor fields a stored fit sets (what a report turns back into a motor)."""
-    return tuple(p.motor_field for p in table + DERIVED if p.motor_field)
+    """Motor fields a stored fit sets (what a report turns back into a motor; not the ``held``
+    rows, which keep the motor's value)."""
+    return tuple(p.motor_field for p in table + DERIVED if p.motor_field and p.role != "held")

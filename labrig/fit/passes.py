@@ -2,7 +2,8 @@
 
 Each pass holds the data selection fixed (:mod:`labrig.fit.problem`); after it the selection
 is made again at the new estimate. Passes repeat until the selection no longer changes and the
-estimate moved less than 0.2 sigma. If the selection comes back to an earlier one (a point on
+estimate moved less than 0.2 sigma (after the soft-L1 first pass: until the plain least
+squares' Gauss-Newton step from its end is below 0.1 sigma). If the selection comes back to an earlier one (a point on
 the contact boundary flips in and out) or the passes run out, the pass with the lowest
 chi-squared per point is kept. The first pass may use a soft-L1 loss (points the start
 misjudges should not drag it), later passes plain least squares.
@@ -25,6 +26,31 @@ __all__ = ["run_passes"]
 
 log = logging.getLogger("labrig.fit")
 
+#: after a soft-L1 pass: no least-squares pass when its Gauss-Newton step, at the new start
+#: with its effective errors, is below this many standard errors in every coordinate
+ROBUST_SETTLED_SIGMA = 0.1
+
+
+def _linear_step_sigma(problem: Problem) -> float:
+    """Largest Gauss-Newton step of the plain least squares at ``problem.x0`` (clipped to the
+    bounds), in standard errors: what a least-squares pass from there would still move. The
+    Jacobian's motors are those of the soft-L1 pass's last Jacobian, so the simulations are
+    mostly the velocity cache's (:class:`labrig.fit.model.VelocityGroups`)."""
+    x0 = problem.x0
+    if problem.n_amp + problem.n_vel <= x0.size:
+        return float("inf")
+    jac = problem.jacobian(x0)
+    r = problem.residual(x0)
+    lo, hi = problem.bounds()
+    try:
+        step = np.clip(x0 - np.linalg.lstsq(jac, r, rcond=None)[0], lo, hi) - x0
+        sigma = np.sqrt(np.clip(np.diag(np.linalg.pinv(jac.T @ jac)), 0, None))
+    except np.linalg.LinAlgError:
+        return float("inf")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        moved = np.abs(step) / np.where(sigma > 0, sigma, np.inf)
+    return float(np.nanmax(moved)) if moved.size else 0.0
+
 
 def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: np.ndarray,
                free: np.ndarray, opts: Any, spc: int, passes: list[dict],
@@ -44,20 +70,26 @@ def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
         if amp_rows.size + used.size == 0:
             raise ValueError("no data point is usable: every amplitude and velocity point is "
                              "in the separated-contact regime at the current estimate")
-        # the model's unsteadiness at the pass's start: an error of the model, not a reason
-        # to leave a point out (labrig.fit.problem.velocity_selection); from the same run as
-        # the model at the start and its slopes
-        problem = Problem(par, data, groups, amp_rows, used, u, idx, settings,
-                          unsteadiness=True)
         selection = (tuple(amp_rows), tuple(used))
-        if converged and seen and selection == seen[-1] and not robust:
-            return u, problem.x0, problem, amp_reasons, vel_reasons
-        if selection in seen[:-1] or k == opts.max_passes:
+        settled = converged and bool(seen) and selection == seen[-1] and not robust
+        if not settled and (selection in seen[:-1] or k == opts.max_passes):
             log.info("fit passes: the selection did not settle (%s); keeping the best pass",
                      "it came back to an earlier one" if k < opts.max_passes else "out of passes")
             plain = [d for d in done if not d[0][0]] or done  # prefer least-squares passes
             _, u, x, problem, amp_reasons, vel_reasons = min(plain, key=lambda d: d[0])
             return u, x, problem, amp_reasons, vel_reasons
+        # the model's unsteadiness at the pass's start: an error of the model, not a reason
+        # to leave a point out (labrig.fit.problem.velocity_selection); from the same run as
+        # the model at the start and its slopes (not built when the passes end without it)
+        problem = Problem(par, data, groups, amp_rows, used, u, idx, settings,
+                          unsteadiness=True)
+        if robust and seen and selection == seen[-1] and _linear_step_sigma(problem) < \
+                ROBUST_SETTLED_SIGMA:
+            log.info("fit passes: the least-squares step after the soft-L1 pass is below "
+                     "%.2g sigma; no further pass", ROBUST_SETTLED_SIGMA)
+            settled = True
+        if settled:
+            return u, problem.x0, problem, amp_reasons, vel_reasons
         seen.append(selection)
         robust = robust_first and k == 0
         progress.stage("local pass", f"{k + 1}, {amp_rows.size} + {used.size} points")

@@ -41,7 +41,7 @@ from labrig.fit.advice import advice, residuals_by_range
 from labrig.fit.data import FitData
 from labrig.fit.model import DERIVED_NAMES, Parametrisation, VelocityGroups, _h1_abs, \
     amplitude_model_m
-from labrig.fit.ladder import LadderStep, run_ladder
+from labrig.fit.ladder import LadderStep, held_row_probes, probe_errors, run_ladder
 from labrig.fit.parameters import PARAMETERS, FitParameter, fit_names, parameter, \
     reported_names, term_names
 from labrig.fit.passes import run_passes
@@ -197,7 +197,10 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     UNITS = {q.name: q.unit for q in table + tuple(parameter(n) for n in DERIVED_NAMES)}
     i_eps = FIT_NAMES.index("viscous_n_s_per_m")
     is_term = np.array([q.role == "term" for q in table])
-    free = np.array([n not in opts.fixed for n in FIT_NAMES]) & ~is_term
+    # held rows (the drive-end mass): never fitted, never in the all-free errors; they widen
+    # the errors below (labrig.fit.ladder.held_term_covariances)
+    is_held = np.array([q.role == "held" for q in table])
+    free = np.array([n not in opts.fixed for n in FIT_NAMES]) & ~is_term & ~is_held
     if opts.viscous in ("auto", "fixed"):
         free[i_eps] = False
     no_velocity_note = ""
@@ -217,7 +220,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
         u = global_search(par, data, u, free, opts, spc, passes, client=client)
     u, x, problem, amp_reasons, vel_reasons = run_passes(
         par, data, groups, u, free, opts, spc, passes, robust_first=True)
-    st = statistics(par, problem, x, free, considered=~is_term)
+    st = statistics(par, problem, x, free, considered=~is_term & ~is_held)
     eps_note = ""
     if opts.viscous == "auto":
         v = st["cov_all"][i_eps, i_eps]
@@ -227,7 +230,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             free[i_eps] = True
             u, x, problem, amp_reasons, vel_reasons = run_passes(
                 par, data, groups, u, free, opts, spc, passes, robust_first=False)
-            st = statistics(par, problem, x, free, considered=~is_term)
+            st = statistics(par, problem, x, free, considered=~is_term & ~is_held)
         else:
             eps_note = (f"eps_c held at the motor's {eps0:.3g} N s/m: free, its 1-sigma "
                         f"uncertainty would be {s_eps:.3g} N s/m (linearised at the optimum); "
@@ -236,18 +239,25 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             log.info(eps_note)
     ladder: list[LadderStep] = []
     held_terms: dict[int, np.ndarray] = {}
-    if opts.ladder and len(vt) and is_term.any():
+    if opts.ladder and len(vt) and (is_term | is_held).any():
         u, free, (x, problem, amp_reasons, vel_reasons), ladder, held_terms = run_ladder(
             par, data, groups, u, free, opts, spc, passes, (x, problem, amp_reasons, vel_reasons),
             jac_free=st["jac"][:, np.flatnonzero(free)])
         if any(s.kept for s in ladder[1:]):
-            st = statistics(par, problem, x, free, considered=~is_term | free)
+            st = statistics(par, problem, x, free, considered=(~is_term & ~is_held) | free)
     names = list(reported_names(table))
     sig_c, corr_c, covp_c = physical_errors(par, u, st["cov_cond"], names)
     sig_a, corr_a, _ = physical_errors(par, u, st["cov_all"], names)
-    # each fitted parameter's error had one term left out of the model been free as well
+    # each fitted parameter's error had one term left out of the model (or one held row) been
+    # free as well
     sig_h = {FIT_NAMES[j]: physical_errors(par, u, cov, names)[0]
              for j, cov in held_terms.items()}
+    # and had a held row (the drive-end mass) been elsewhere in its range: probed, not fitted
+    probes = (held_row_probes(par, problem, x, st["jac"][:, np.flatnonzero(free)], free)
+              if len(vt) and is_held.any() else [])
+    for j, wide in probe_errors(par, u, sig_c, names, probes).items():
+        sig_h[FIT_NAMES[j]] = np.maximum(sig_h[FIT_NAMES[j]], wide) if FIT_NAMES[j] in sig_h \
+            else wide
     values = par.values(u)
     truth = _truth_values(data, par)
     n_left_out = len(amp_reasons) + len(vel_reasons) + len(data.dropped)
@@ -292,9 +302,11 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             reasons.append(f"held at the motor's value {value:.4g} {UNITS[name]} while the "
                            "others were fitted")
         elif reasons and widened:
-            reasons.append(f"its error is the one with {widened} free as well (not in the "
-                           f"model, held at the motor's {values[widened]:.4g} "
-                           f"{UNITS[widened]}): the data cannot tell them apart")
+            how = ("not measured" if parameter(widened, table).role == "held"
+                   else "not in the model")
+            reasons.append(f"its error is the one with {widened} free as well ({how}, held "
+                           f"at the motor's {values[widened]:.4g} {UNITS[widened]}): the data "
+                           "cannot tell them apart")
         ok = not reasons
         verdict = "identified" if ok else "not identified: " + "; ".join(reasons)
         params[name] = ParameterEstimate(
@@ -313,6 +325,15 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
         failures.append("no fitted parameter is identified: the data do not constrain the "
                         "model")
         warnings.insert(0, f"fit failed: {failures[-1]}")
+    for pr in probes:
+        if pr["delta_chi2"] < -2.0:  # positive evidence (BIC scale) for the other value
+            nm = FIT_NAMES[pr["row"]]
+            msg = (f"{nm} held at the motor's {values[nm]:.4g} {UNITS[nm]}, but the data are "
+                   f"described better with {par.values(pr['u'])[nm]:.4g} {UNITS[nm]} (chi2 "
+                   f"lower by {-pr['delta_chi2']:.3g}, the others refitted): it is not "
+                   "measured, so the errors cover the difference")
+            warnings.append(msg)
+            log.warning(msg)
     low = chi2_low_note(st["chi2"], st["dof"])
     if low:
         warnings.append(low)
@@ -330,7 +351,12 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             "free": free_names, "held": [n for n in FIT_NAMES if n not in free_names],
             "viscous_note": eps_note, "advice": hints, "residuals_by_range": misfit,
             "ladder": [q.to_dict() for q in ladder],
-            "terms_kept": [q.term for q in ladder[1:] if q.kept], "p_value": st["p_value"], "chi2_parts": st["parts"],
+            "terms_kept": [q.term for q in ladder[1:] if q.kept],
+            "held_probes": [{"name": FIT_NAMES[pr["row"]],
+                             "value": par.values(pr["u"])[FIT_NAMES[pr["row"]]],
+                             "delta_chi2": pr["delta_chi2"],
+                             "estimate": {n: par.values(pr["u"])[n] for n in names}}
+                            for pr in probes], "p_value": st["p_value"], "chi2_parts": st["parts"],
             "reference_frequency_hz": reference_hz, "start": dict(par.start),
             "settle_cycles": list(problem.settings.settle_cycles),
             "measure_cycles": (problem.settings.measure_cycles

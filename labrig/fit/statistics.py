@@ -48,7 +48,8 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     """chi2, dof, p-value and the covariances of the coordinates: ``cov_cond`` with only
     ``free`` fitted, ``cov_all`` with every ``considered`` coordinate free (default all; the
     model ladder's terms not kept are not; scaled by chi2/dof when > 1). Coordinates outside
-    ``considered`` get infinite variance in ``cov_all``."""
+    ``considered`` get infinite variance in ``cov_all`` (``held`` rows zero: they are never
+    fitted)."""
     r = problem.residual(x)
     considered = np.ones(par.n, bool) if considered is None else np.asarray(considered, bool)
     cons = np.flatnonzero(considered | free)
@@ -64,7 +65,8 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     keep[problem.n_amp + problem.near_boundary(x, band_sigma)] = False
     jk = jac[keep]
     cov_all = np.full((par.n, par.n), np.nan)
-    np.fill_diagonal(cov_all, np.inf)
+    # "all free" is every fit parameter: a held row (never fitted) stays known, not infinite
+    np.fill_diagonal(cov_all, [0.0 if q.role == "held" else np.inf for q in par.table])
     cov_all[np.ix_(cons, cons)] = covariance(jk[:, cons], cons.size)
     cols = np.flatnonzero(free)
     cov_cond = np.zeros((par.n, par.n))
