@@ -3,10 +3,17 @@
 Each pass holds the data selection fixed (:mod:`labrig.fit.problem`); after it the selection
 is made again at the new estimate. Passes repeat until the selection no longer changes and the
 estimate moved less than 0.2 sigma (after the soft-L1 first pass: until the plain least
-squares' Gauss-Newton step from its end is below 0.1 sigma). If the selection comes back to an earlier one (a point on
-the contact boundary flips in and out) or the passes run out, the pass with the lowest
-chi-squared per point is kept. The first pass may use a soft-L1 loss (points the start
-misjudges should not drag it), later passes plain least squares.
+squares' Gauss-Newton step from its end is below 0.1 sigma). If the selection comes back to
+an earlier one (a point on the contact boundary flips in and out) or the passes run out, the
+pass with the lowest chi-squared per point is kept. The first pass may use a soft-L1 loss
+(points the start misjudges should not drag it), later passes plain least squares.
+
+The optimiser can stall where the time-domain model is rough in the parameters (its trust
+region shrinks on steps whose predicted reduction the model's jitter hides). :func:`settle`
+checks the end: the Gauss-Newton step from it, with the central-difference Jacobian of the
+statistics, is taken (halved up to twice) while it lowers chi-squared and moves more than
+``SETTLE_SIGMA`` standard errors; what it still moves at the end is reported, and a fit that
+does not settle calls no parameter identified (:func:`labrig.fit.procedure.fit_data`).
 """
 
 from __future__ import annotations
@@ -22,13 +29,64 @@ from labrig.fit.data import FitData
 from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups
 from labrig.fit.problem import Problem, amplitude_selection, velocity_selection
 
-__all__ = ["run_passes"]
+__all__ = ["run_passes", "settle", "gauss_newton_step"]
 
 log = logging.getLogger("labrig.fit")
 
 #: after a soft-L1 pass: no least-squares pass when its Gauss-Newton step, at the new start
 #: with its effective errors, is below this many standard errors in every coordinate
 ROBUST_SETTLED_SIGMA = 0.1
+
+
+#: an end from which the Gauss-Newton step moves more than this many standard errors (in any
+#: free coordinate) is not an optimum (:func:`settle`)
+SETTLE_SIGMA = 1.0
+#: Gauss-Newton steps :func:`settle` takes at most
+SETTLE_STEPS = 3
+
+
+def gauss_newton_step(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Gauss-Newton step ``-J^+ r`` and the standard errors ``sqrt(diag (J^T J)^+)`` of
+    the coordinates (``jac``: d residual / d coordinate, one column per free coordinate)."""
+    step = -np.linalg.lstsq(jac, r, rcond=None)[0]
+    sigma = np.sqrt(np.clip(np.diag(np.linalg.pinv(jac.T @ jac)), 0, None))
+    return step, sigma
+
+
+def _in_sigma(step: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.nan_to_num(np.abs(step) / np.where(sigma > 0, sigma, np.inf))
+
+
+def settle(problem: Problem, x: np.ndarray, jac: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                      bool]:
+    """Gauss-Newton steps from the passes' end ``x`` (module docstring); ``jac``: the free
+    coordinates' Jacobian at ``x``. Returns (x, what the last step would still move in
+    standard errors per free coordinate, whether ``x`` changed)."""
+    lo, hi = problem.bounds()
+    r = problem.residual(x)
+    chi2 = float(r @ r)
+    moved = False
+    for k in range(SETTLE_STEPS + 1):
+        try:
+            step, sigma = gauss_newton_step(jac, r)
+        except np.linalg.LinAlgError:
+            return x, np.full(x.size, np.inf), moved
+        size = _in_sigma(np.clip(x + step, lo, hi) - x, sigma)
+        if size.max(initial=0.0) <= SETTLE_SIGMA or k == SETTLE_STEPS:
+            return x, size, moved
+        for t in (1.0, 0.5, 0.25):
+            xn = np.clip(x + t * step, lo, hi)
+            rn = problem.residual(xn)
+            if float(rn @ rn) < chi2 - 1e-3:
+                break
+        else:  # the linear step does not hold: what it predicts is the model's jitter
+            return x, size, moved
+        log.info("fit settle: Gauss-Newton step %d (x %.2g) moves %.3g sigma, chi2 %.4g -> "
+                 "%.4g", k + 1, t, float(size.max()) * t, chi2, float(rn @ rn))
+        x, r, chi2, moved = xn, rn, float(rn @ rn), True
+        jac = problem.jacobian(x, central=True)
+    return x, size, moved
 
 
 def _linear_step_sigma(problem: Problem) -> float:
@@ -39,17 +97,12 @@ def _linear_step_sigma(problem: Problem) -> float:
     x0 = problem.x0
     if problem.n_amp + problem.n_vel <= x0.size:
         return float("inf")
-    jac = problem.jacobian(x0)
-    r = problem.residual(x0)
     lo, hi = problem.bounds()
     try:
-        step = np.clip(x0 - np.linalg.lstsq(jac, r, rcond=None)[0], lo, hi) - x0
-        sigma = np.sqrt(np.clip(np.diag(np.linalg.pinv(jac.T @ jac)), 0, None))
+        step, sigma = gauss_newton_step(problem.jacobian(x0), problem.residual(x0))
     except np.linalg.LinAlgError:
         return float("inf")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        moved = np.abs(step) / np.where(sigma > 0, sigma, np.inf)
-    return float(np.nanmax(moved)) if moved.size else 0.0
+    return float(_in_sigma(np.clip(x0 + step, lo, hi) - x0, sigma).max(initial=0.0))
 
 
 def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: np.ndarray,

@@ -44,7 +44,7 @@ from labrig.fit.model import DERIVED_NAMES, Parametrisation, VelocityGroups, _h1
 from labrig.fit.ladder import LadderStep, held_row_probes, probe_errors, run_ladder
 from labrig.fit.parameters import PARAMETERS, FitParameter, fit_names, parameter, \
     reported_names, term_names
-from labrig.fit.passes import run_passes
+from labrig.fit.passes import SETTLE_SIGMA, run_passes, settle
 from labrig.fit.problem import Problem
 from labrig.fit.result import FitResult, ParameterEstimate
 from labrig.fit.search import global_search, profile_foot_gain
@@ -237,6 +237,8 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
                         "the other errors are conditional on it ('std_error_all_free': with "
                         "eps_c free)")
             log.info(eps_note)
+    x, st, unsettled = _settled(par, problem, x, free, st, ~is_term & ~is_held)
+    u = problem.split(x)
     ladder: list[LadderStep] = []
     held_terms: dict[int, np.ndarray] = {}
     if opts.ladder and len(vt) and (is_term | is_held).any():
@@ -245,6 +247,9 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             jac_free=st["jac"][:, np.flatnonzero(free)])
         if any(s.kept for s in ladder[1:]):
             st = statistics(par, problem, x, free, considered=(~is_term & ~is_held) | free)
+            x, st, unsettled = _settled(par, problem, x, free, st,
+                                        (~is_term & ~is_held) | free)
+            u = problem.split(x)
     names = list(reported_names(table))
     sig_c, corr_c, covp_c = physical_errors(par, u, st["cov_cond"], names)
     sig_a, corr_a, _ = physical_errors(par, u, st["cov_all"], names)
@@ -267,6 +272,11 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     warnings: list[str] = [f"fit failed: {f}" for f in failures]
     if no_velocity_note:
         warnings.append(no_velocity_note)
+    rough = {n: m for n, m in unsettled.items() if m > SETTLE_SIGMA}
+    if rough:
+        warnings.append("the fit did not settle: a Gauss-Newton step from its end would move "
+                        + ", ".join(f"{n} {m:.2g} sigma" for n, m in rough.items()))
+        log.warning(warnings[-1])
     if st["scaled"]:
         log.info("reduced chi2 %.3f > 1: covariance scaled by it", st["red"])
     free_names = [FIT_NAMES[j] for j in np.flatnonzero(free)]
@@ -307,6 +317,10 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             reasons.append(f"its error is the one with {widened} free as well ({how}, held "
                            f"at the motor's {values[widened]:.4g} {UNITS[widened]}): the data "
                            "cannot tell them apart")
+        if not held and name in FIT_NAMES and unsettled.get(name, 0.0) > SETTLE_SIGMA:
+            reasons.append(f"the fit did not settle: a Gauss-Newton step from its end would "
+                           f"move it {unsettled[name]:.2g} sigma (the model is rough in the "
+                           "parameters here)")
         ok = not reasons
         verdict = "identified" if ok else "not identified: " + "; ".join(reasons)
         params[name] = ParameterEstimate(
@@ -417,6 +431,19 @@ def _closed_form_note(p: Any, velocity: Any) -> dict[str, Any]:
     return {"preload_n": preload, "frequency_hz": float(row["frequency_hz"]),
             **closed_form_domain(q, drive, preload).to_dict(),
             "agreement": closed_form_agreement(q, drive, preload, ss)}
+
+
+def _settled(par: Parametrisation, problem: Problem, x: np.ndarray, free: np.ndarray,
+             st: dict[str, Any], considered: np.ndarray
+             ) -> tuple[np.ndarray, dict[str, Any], dict[str, float]]:
+    """:func:`labrig.fit.passes.settle` from the passes' end ``x`` with the statistics' ``st``
+    Jacobian; the statistics again where it moved. Returns (x, statistics, what a further
+    Gauss-Newton step would move each free parameter, in standard errors)."""
+    idx = np.flatnonzero(free)
+    x2, size, moved = settle(problem, x, st["jac"][:, idx])
+    if moved:
+        st = statistics(par, problem, x2, free, considered=considered)
+    return x2, st, {par.names[j]: float(size[k]) for k, j in enumerate(idx)}
 
 
 def _truth_values(data: FitData, par: Parametrisation) -> dict[str, float]:
