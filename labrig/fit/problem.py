@@ -83,8 +83,9 @@ def velocity_selection(p: MotorParams, data: FitData, groups: VelocityGroups,
     return np.array([i for i in range(n) if i not in reasons], dtype=int), reasons
 
 
-#: a velocity difference of a Jacobian step counts only above this many standard errors of
-#: the difference of two trajectories of the point's unsteadiness (``model_sigma``)
+#: a velocity difference of a central (statistics') Jacobian step counts only above this many
+#: standard errors of the difference of two trajectories of the point's unsteadiness
+#: (``model_sigma``)
 FD_NOISE_SIGMAS = 2.0
 
 
@@ -256,9 +257,12 @@ class Problem:
             us = [q for _, up, dn, _ in columns for q in ((up,) if dn is None else (up, dn))]
             vs = iter(v[self.used] for v in self.groups.velocities_many(
                 [self.par.motor(q) for q in us], self.settings, rows=self.used))
-            # a difference within the trajectories' own unsteadiness (hammering, contact loss)
-            # is not a slope: its entry is 0, so it adds no information (the errors widen)
-            floor = FD_NOISE_SIGMAS * np.sqrt(2.0) * self.model_sigma
+            # for the statistics (central): a difference within the trajectories' own
+            # unsteadiness (hammering, contact loss) is not a slope; its entry is 0, so it adds
+            # no information and the errors widen. The optimiser keeps every difference: it
+            # needs a direction, not an error
+            floor = (FD_NOISE_SIGMAS * np.sqrt(2.0) * self.model_sigma if central
+                     else np.zeros(self.n_vel))
             for c, _, dn, denom in columns:
                 vu = next(vs)
                 vd = v0 if dn is None else next(vs)

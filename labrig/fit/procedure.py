@@ -48,7 +48,7 @@ from labrig.fit.passes import SETTLE_SIGMA, run_passes, settle
 from labrig.fit.problem import Problem
 from labrig.fit.result import FitResult, ParameterEstimate
 from labrig.fit.search import global_search, profile_foot_gain
-from labrig.fit.statistics import physical_errors, statistics
+from labrig.fit.statistics import physical_errors, secant_widened, statistics
 from labrig.physics import simulate
 from labrig.fit.verdicts import chi2_low_note, fit_failures, parameter_reasons
 
@@ -218,6 +218,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     passes: list[dict] = []
     if opts.global_search and len(groups):
         u = global_search(par, data, u, free, opts, spc, passes, client=client)
+    u_start = u.copy()  # the local passes' start: a secant for the errors (_settled)
     u, x, problem, amp_reasons, vel_reasons = run_passes(
         par, data, groups, u, free, opts, spc, passes, robust_first=True)
     st = statistics(par, problem, x, free, considered=~is_term & ~is_held)
@@ -237,7 +238,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
                         "the other errors are conditional on it ('std_error_all_free': with "
                         "eps_c free)")
             log.info(eps_note)
-    x, st, unsettled = _settled(par, problem, x, free, st, ~is_term & ~is_held)
+    x, st, unsettled = _settled(par, problem, x, free, st, ~is_term & ~is_held, u_start)
     u = problem.split(x)
     ladder: list[LadderStep] = []
     held_terms: dict[int, np.ndarray] = {}
@@ -248,7 +249,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
         if any(s.kept for s in ladder[1:]):
             st = statistics(par, problem, x, free, considered=(~is_term & ~is_held) | free)
             x, st, unsettled = _settled(par, problem, x, free, st,
-                                        (~is_term & ~is_held) | free)
+                                        (~is_term & ~is_held) | free, u_start)
             u = problem.split(x)
     names = list(reported_names(table))
     sig_c, corr_c, covp_c = physical_errors(par, u, st["cov_cond"], names)
@@ -434,15 +435,22 @@ def _closed_form_note(p: Any, velocity: Any) -> dict[str, Any]:
 
 
 def _settled(par: Parametrisation, problem: Problem, x: np.ndarray, free: np.ndarray,
-             st: dict[str, Any], considered: np.ndarray
+             st: dict[str, Any], considered: np.ndarray, u_start: np.ndarray
              ) -> tuple[np.ndarray, dict[str, Any], dict[str, float]]:
     """:func:`labrig.fit.passes.settle` from the passes' end ``x`` with the statistics' ``st``
-    Jacobian; the statistics again where it moved. Returns (x, statistics, what a further
-    Gauss-Newton step would move each free parameter, in standard errors)."""
+    Jacobian; the statistics again where it moved; the errors checked by secants
+    (:func:`labrig.fit.statistics.secant_widened`, ``u_start`` the passes' start). Returns
+    (x, statistics, what a further Gauss-Newton step would move each free parameter, in
+    standard errors)."""
     idx = np.flatnonzero(free)
     x2, size, moved = settle(problem, x, st["jac"][:, idx])
     if moved:
         st = statistics(par, problem, x2, free, considered=considered)
+    st, factors = secant_widened(problem, x2, free, st, start=u_start[idx])
+    for k, j in enumerate(idx):
+        if factors[k] > 1.0:
+            log.info("%s: error widened %.2gx by the secant check (chi2 rises less than its "
+                     "Jacobian says)", par.names[j], factors[k])
     return x2, st, {par.names[j]: float(size[k]) for k, j in enumerate(idx)}
 
 

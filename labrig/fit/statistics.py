@@ -97,3 +97,65 @@ def physical_errors(par: Parametrisation, u, cov_u: np.ndarray, names: list[str]
     cov_p[touch, :] = np.nan
     cov_p[:, touch] = np.nan
     return sig, corr, cov_p
+
+
+#: the secant check's probes, in standard errors either side (:func:`secant_widened`)
+SECANT_SIGMAS = 2.0
+#: the most a secant widens an error
+SECANT_MAX_FACTOR = 10.0
+
+
+def secant_widened(problem: Problem, x, free: np.ndarray, st: dict[str, Any],
+                   start=None) -> tuple[dict[str, Any], np.ndarray]:
+    """The errors of the free coordinates checked against the chi-squared itself: each is
+    moved ``SECANT_SIGMAS`` standard errors either way, the others along with it by their
+    linear regression on it (``cov[:, k] / sigma_k``: the linear profile), and chi-squared is
+    computed there. A quadratic chi-squared rises by ``SECANT_SIGMAS**2`` (over the reduced
+    chi-squared when the covariance is scaled); where it rises by less, the model is flatter
+    than its Jacobian says (a valley the linearisation misses, or a Jacobian from jittery
+    trajectories) and the coordinate's error is widened to where the secant rises by 1,
+    ``sigma sqrt(expected / rise)`` (at most ``SECANT_MAX_FACTOR`` times), correlations kept.
+    ``start``: the local passes' start (the global stage's winner), a secant too: a start
+    ``delta`` away whose chi-squared is only ``rise`` above widens each error to at least
+    ``|delta| / sqrt(max(rise, 1))`` (the error a quadratic through both points would give).
+    Returns the statistics with the widened covariances and the factor per free coordinate."""
+    cols = np.flatnonzero(free)
+    cov = st["cov_cond"][np.ix_(cols, cols)]
+    factors = np.ones(cols.size)
+    r0 = problem.residual(x)
+    c0 = float(r0 @ r0)
+    lo, hi = problem.bounds()
+    scale = st["red"] if st["scaled"] else 1.0
+    expected = SECANT_SIGMAS ** 2 / scale
+    for k in range(cols.size):
+        sk = math.sqrt(cov[k, k]) if cov[k, k] > 0 else 0.0
+        if not (math.isfinite(sk) and sk > 0):
+            continue
+        d = cov[:, k] / sk
+        for t in (-SECANT_SIGMAS, SECANT_SIGMAS):
+            xt = np.asarray(x, float) + t * d
+            if np.any(xt < lo) or np.any(xt > hi):
+                continue
+            rt = problem.residual(xt)
+            rise = float(rt @ rt) - c0
+            f = math.sqrt(expected / max(rise, expected / SECANT_MAX_FACTOR ** 2))
+            factors[k] = max(factors[k], min(f, SECANT_MAX_FACTOR))
+    if start is not None:
+        xs = np.asarray(start, float)
+        rs = problem.residual(xs)
+        rise = (float(rs @ rs) - c0) * scale ** -1
+        delta = np.abs(xs - np.asarray(x, float))
+        sig = np.sqrt(np.clip(np.diag(cov), 0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.where(sig > 0, delta / math.sqrt(max(rise, 1.0)) / sig, 1.0)
+        factors = np.maximum(factors, np.minimum(np.nan_to_num(f, nan=1.0), SECANT_MAX_FACTOR))
+    if np.all(factors == 1.0):
+        return st, factors
+    out = dict(st)
+    for key in ("cov_cond", "cov_all"):
+        c = np.array(st[key], float, copy=True)
+        with np.errstate(invalid="ignore"):
+            c[cols, :] *= factors[:, None]
+            c[:, cols] *= factors[None, :]
+        out[key] = c
+    return out, factors
