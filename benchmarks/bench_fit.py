@@ -9,8 +9,10 @@ more about the other users than about the fit):
     procedure before issue 9); goals: the full-ladder fit at most 2x the baseline and under
     20 s on 2 cores;
   * the full-ladder fit with a Dask client (``--scheduler``) on 1 and on 2 local worker
-    processes (one numba thread each; the global stage runs on the workers, the local passes
-    and the ladder here); goal: 2 workers at least 1.6x faster than 1;
+    processes (one numba thread each; the global stage and every large simulation batch of the
+    local passes, the ladder and the statistics run on the workers), 1 and 2 back to back
+    (``--rounds N``: N such pairs), with the load average; goal: 2 workers at least 1.6x
+    faster than 1. ``--dask-only``: this part alone;
   * the recovery rate over the six truths of tests/test_fit.py (k3 and mu identified within
     2 sigma and 10 %), each fitted from the nominal motor;
   * the cost of one model evaluation of the velocity points: the batched time-domain run the
@@ -24,6 +26,7 @@ more about the other users than about the fit):
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import sys
@@ -132,31 +135,51 @@ def recovery(tmp: str) -> None:
           f"10 % (goal >= 5); mean fit time {np.mean(times):.1f} s")
 
 
-def dask_speedup(data) -> None:
-    """The full-ladder fit with a Dask client on 1 and on 2 local worker processes."""
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def dask_speedup(data, rounds: int = 1) -> None:
+    """The full-ladder fit with a Dask client on 1 and on 2 local worker processes, one after
+    the other (``rounds`` pairs); the ratio of the best times."""
     from dask.distributed import Client
 
     from labrig.sweep.execute import local_cluster
 
-    times = {}
-    for n in (1, 2):
-        cluster = local_cluster(n, dashboard=False)
-        try:
-            with Client(cluster) as client:
-                fit_data(data, FitOptions(max_passes=1, max_nfev=1, search_points=2,
-                                          search_starts=1, search_refine_nfev=1, ladder=False),
-                         client=client)  # warm the workers' kernels
-                t = time.perf_counter()
-                fit_data(data, client=client)
-                times[n] = time.perf_counter() - t
-        finally:
-            cluster.close()
-    ratio = times[1] / times[2]
-    print(f"--scheduler, full-ladder fit: 1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s "
-          f"wall: {ratio:.2f}x (goal >= {GOAL_DASK_SPEEDUP:g}x)")
+    times: dict[int, list[float]] = {1: [], 2: []}
+    values = {}
+    for k in range(rounds):
+        for n in (1, 2):
+            cluster = local_cluster(n, dashboard=False)
+            try:
+                with Client(cluster) as client:
+                    fit_data(data, FitOptions(max_passes=1, max_nfev=1, search_points=2,
+                                              search_starts=1, search_refine_nfev=1,
+                                              ladder=False),
+                             client=client)  # warm the workers' kernels
+                    before = _load()
+                    t = time.perf_counter()
+                    values[n] = fit_data(data, client=client).values
+                    times[n].append(time.perf_counter() - t)
+            finally:
+                cluster.close()
+            print(f"  round {k + 1}, {n} worker{'s' if n > 1 else ''}: {times[n][-1]:.2f} s wall "
+                  f"({before} at the start, {_load()} at the end)")
+    ratio = min(times[1]) / min(times[2])
+    same = "identical" if values[1] == values[2] else "DIFFERENT"
+    print(f"--scheduler, full-ladder fit: 1 worker {min(times[1]):.2f} s, 2 workers "
+          f"{min(times[2]):.2f} s wall (best of {rounds}): {ratio:.2f}x (goal >= "
+          f"{GOAL_DASK_SPEEDUP:g}x); parameters {same} on 1 and 2 workers")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """``argv``: the options (None: none, as benchmarks/run_all.py calls it)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dask-only", action="store_true",
+                    help="only the fit with a Dask client on 1 and 2 local workers")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="pairs of (1 worker, 2 workers) fits for --dask-only's part")
+    args = ap.parse_args(argv or [])
     logging.getLogger("labrig.fit").setLevel(logging.ERROR)
     truth = load_motor("paper").replace(**TRUTHS["stiff"])
     with tempfile.TemporaryDirectory() as tmp:
@@ -166,6 +189,11 @@ def main() -> None:
         t_gen = time.perf_counter() - t
         with store.open(path) as a:
             data = load_fit_data(a, motor="paper")
+        if args.dask_only:
+            print(f"typical campaign: {len(data.amplitude)} amplitude + {len(data.velocity)} "
+                  f"velocity points; {_load()}")
+            dask_speedup(data, args.rounds)
+            return
         # today's local fit (before the global stage): started at the truth, 100-cycle windows
         truth_file = os.path.join(tmp, "truth.toml")
         with open(truth_file, "w") as fh:
@@ -200,7 +228,7 @@ def main() -> None:
               f"{info['terms_kept'] or 'none'}; {search['candidates']} scan candidates + "
               f"{search['starts']} starts; {info['simulator_runs']} simulator runs, "
               f"{info['simulated_trajectories']} trajectories")
-        dask_speedup(data)
+        dask_speedup(data, args.rounds)
         for n in result.names:
             est = result.parameters[n]
             print(f"  {n:<20} {est.value:.5g} ± {est.std_error:.3g}  truth {est.truth:.5g}  "
@@ -240,4 +268,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -1,5 +1,6 @@
-"""The fit's global stage on a real Dask cluster (LocalCluster, worker processes): the candidates
-and the multi-start run on the workers, and the result equals the fit in this process."""
+"""The fit on a real Dask cluster (LocalCluster, worker processes): the global stage's candidates
+and multi-start, and the large simulation batches of the local passes, the ladder and the
+statistics run on the workers, and the result equals the fit in this process bit for bit."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import pytest
 from labrig import store
 from labrig.cli import main
 from labrig.fit import FitOptions, fit_data, load_fit_data
+from labrig.fit.model import REMOTE_MIN_TRAJECTORIES, Parametrisation, SimSettings, \
+    VelocityGroups
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics.params import load_motor
 
@@ -50,6 +53,64 @@ def test_global_stage_on_workers_equals_local(cluster, archive):
     for key in ("best_cost", "nominal_cost", "start_costs", "end_costs", "estimate"):
         assert _search(remote)[key] == _search(local)[key], key
     assert remote.values == local.values
+
+
+def _data(archive):
+    with store.open(archive) as a:
+        return load_fit_data(a, motor="paper")
+
+
+def _task_names(ts) -> list[str]:
+    return [t["key"].split("-")[0] for t in ts.data]
+
+
+def test_batches_on_workers_equal_local_bit_for_bit(cluster, archive):
+    """A Jacobian-like call (several motors over every point) in chunks on the workers gives
+    the very numbers of the batch run here, and the cache then answers without a task."""
+    from dask.distributed import Client, get_task_stream
+
+    data = _data(archive)
+    vt = data.velocity
+    par = Parametrisation.at(data.motor, float(np.median(vt["frequency_hz"])))
+    u0 = par.u_of(par.start)
+    motors = [par.motor(u0 + 0.05 * k * np.eye(par.n)[k % par.n]) for k in range(4)]
+    here = VelocityGroups(vt)
+    settings = SimSettings(here.settle_cycles(motors[0]), None, data.steps_per_cycle)
+    assert 4 * len(vt) >= REMOTE_MIN_TRAJECTORIES  # large enough to go to the workers
+    expected = here.velocities_many(motors, settings)
+    with Client(cluster) as client:
+        there = VelocityGroups(vt, client)
+        with get_task_stream(client) as ts:
+            got = there.velocities_many(motors, settings)
+        with get_task_stream(client) as ts_again:
+            again = there.velocities_many(motors, settings)  # every trajectory in the cache
+    names = _task_names(ts)
+    assert set(names) == {"steady_velocity_halves"} and len(names) >= 2, names
+    assert not ts_again.data
+    for e, g, a in zip(expected, got, again):
+        np.testing.assert_array_equal(g, e)  # NaN outside the rows in both, values exact
+        np.testing.assert_array_equal(a, e)
+    assert (there.calls, there.trajectories) == (here.calls, here.trajectories)
+
+
+def test_local_stages_on_workers_equal_local(cluster, archive):
+    """The fit without the global stage (local passes, the ladder and the statistics only):
+    identical parameters, errors and chi-squared with the simulations on the workers, the
+    same trajectories simulated (the cache works the same), and tasks did run there."""
+    from dask.distributed import Client, get_task_stream
+
+    data = _data(archive)
+    opts = FitOptions(global_search=False, max_passes=2, max_nfev=3)
+    local = fit_data(data, opts)
+    with Client(cluster) as client, get_task_stream(client) as ts:
+        remote = fit_data(data, opts, client=client)
+    assert "steady_velocity_halves" in _task_names(ts)
+    assert remote.values == local.values
+    assert {n: p.std_error for n, p in remote.parameters.items()} == \
+        {n: p.std_error for n, p in local.parameters.items()}
+    assert remote.chi2 == local.chi2
+    for key in ("simulator_runs", "simulated_trajectories"):
+        assert remote.info[key] == local.info[key], key
 
 
 def test_cli_scheduler_option(cluster, archive, capsys):

@@ -25,6 +25,11 @@ Models:
   parameter vector, with fixed settle and measure cycles and the mover started at the measured
   velocity (so the model is a smooth, deterministic function of the parameters); many
   parameter vectors share one batched run per drive (:meth:`VelocityGroups.velocities_many`).
+
+With a Dask client (:class:`VelocityGroups`'s ``client``), a batch of at least
+``REMOTE_MIN_TRAJECTORIES`` new trajectories is split into chunks run on the workers (every
+trajectory of a batch depends on its own inputs only, so the results are the same bit for bit);
+smaller batches run here, where the round trip would cost more than the chunks save.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
@@ -312,6 +317,27 @@ class SimSettings:
 
 #: trajectories a :class:`VelocityGroups` remembers before it forgets them all
 CACHE_TRAJECTORIES = 20000
+#: with a Dask client: the fewest new trajectories of one call sent to the workers (a round
+#: trip costs about as much as a few trajectories; docs/research/fit-dask.md)
+REMOTE_MIN_TRAJECTORIES = 8
+#: with a Dask client: chunks per worker of a call's batches (more balance a shared machine's
+#: uneven workers, fewer cost fewer round trips)
+CHUNKS_PER_WORKER = 2
+
+
+def _split(n: int, parts: int) -> list[np.ndarray]:
+    """Positions ``0..n-1`` dealt out into ``parts`` interleaved chunks (neighbouring points of
+    a group, alike in cost, go to different chunks)."""
+    return [np.arange(k, n, parts) for k in range(min(parts, n))]
+
+
+def _chunk_plan(sizes: list[int], n_workers: int) -> list[list[np.ndarray]]:
+    """Per batch of ``sizes`` (trajectories), its chunks (positions) for ``n_workers``: about
+    ``CHUNKS_PER_WORKER * n_workers`` chunks in all, of about equal size, each within one
+    batch."""
+    total = sum(sizes)
+    target = max(1, math.ceil(total / max(1, CHUNKS_PER_WORKER * n_workers)))
+    return [_split(n, max(1, round(n / target))) if n else [] for n in sizes]
 
 
 class VelocityGroups:
@@ -322,10 +348,12 @@ class VelocityGroups:
     ``index[g]`` are the row numbers (in the velocity table) of group ``g``, ``drives[g]`` its
     :class:`StackDrive`, ``windows[g]`` its window (cycles). ``calls`` / ``trajectories`` count
     the batched runs (one per drive group simulated, whatever the number of variants or
-    motors in it) and the trajectories they ran."""
+    motors in it) and the trajectories they ran. ``client``: a ``dask.distributed`` client whose
+    workers run the large batches (module docstring; None: all here)."""
 
-    def __init__(self, velocity: pd.DataFrame):
+    def __init__(self, velocity: pd.DataFrame, client: Any = None):
         self.table = velocity
+        self.client = client
         win = (velocity["window_cycles"].to_numpy(int) if "window_cycles" in velocity.columns
                else np.full(len(velocity), DEFAULT_WINDOW_CYCLES))
         keys = list(zip(velocity["frequency_hz"], velocity["vpp_v"], velocity["offset_v"],
@@ -425,7 +453,8 @@ class VelocityGroups:
         unsteady = [np.full(n, np.nan) for _ in jobs]
         if len(self._cache) > CACHE_TRAJECTORIES:
             self._cache.clear()
-        for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
+        batches = []  # per drive group with points: (g, setting, parts, keys, new, where)
+        for g, idx_g in enumerate(self.index):
             parts = [idx_g if r is None else idx_g[np.isin(idx_g, r)] for *_, r in jobs]
             if sum(a.size for a in parts) == 0:
                 continue
@@ -444,16 +473,16 @@ class VelocityGroups:
                     if key not in self._cache and key not in todo:
                         todo[key] = len(where)
                         where.append((job[0], int(i), float(f), float(w)))
+            batches.append((g, setting, parts, keys, todo, where))
+        runs = [self._batch_args(g, setting, where, step_factor)
+                for g, setting, _, _, _, where in batches]
+        for (_, _, _, _, todo, where), (v, du) in zip(batches, self._run(runs)):
             if where:
-                v, du = steady_velocity_halves(
-                    [q[0] for q in where], drive, np.array([q[2] for q in where]),
-                    np.array([q[3] for q in where]), self.start_m_s[[q[1] for q in where]],
-                    settle_cycles=setting[1], measure_cycles=setting[2],
-                    steps_per_cycle=setting[3], step_factor=step_factor)
                 self.calls += 1
                 self.trajectories += len(where)
                 for key, k in todo.items():
                     self._cache[key] = (float(v[k]), float(du[k]))
+        for g, _, parts, keys, _, _ in batches:
             k0 = 0
             for k, a in enumerate(parts):
                 got = [self._cache[key] for key in keys[k0:k0 + a.size]]
@@ -461,6 +490,36 @@ class VelocityGroups:
                 unsteady[k][a] = [q[1] for q in got]
                 k0 += a.size
         return outs, unsteady
+
+    def _batch_args(self, g: int, setting: tuple, where: list, step_factor: float) -> tuple:
+        """Arguments of :func:`steady_velocity_halves` for the new trajectories ``where``
+        (motor, row, preload, load) of group ``g`` at ``setting``."""
+        return ([q[0] for q in where], self.drives[g], np.array([q[2] for q in where]),
+                np.array([q[3] for q in where]), self.start_m_s[[q[1] for q in where]],
+                dict(settle_cycles=setting[1], measure_cycles=setting[2],
+                     steps_per_cycle=setting[3], step_factor=step_factor))
+
+    def _run(self, runs: list[tuple]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:func:`steady_velocity_halves` of each batch ``(motors, drive, preload, load, start,
+        keywords)``: here, or with a client and at least ``REMOTE_MIN_TRAJECTORIES`` in all,
+        in chunks on its workers (all submitted before any is gathered)."""
+        sizes = [len(r[0]) for r in runs]
+        if self.client is None or sum(sizes) < REMOTE_MIN_TRAJECTORIES:
+            return [steady_velocity_halves(*r[:5], **r[5]) if n else (np.zeros(0), np.zeros(0))
+                    for r, n in zip(runs, sizes)]
+        plan = _chunk_plan(sizes, len(self.client.ncores()))
+        futures = [[self.client.submit(steady_velocity_halves, [ps[i] for i in pos], drive,
+                                       pre[pos], load[pos], start[pos], **kw, pure=False)
+                    for pos in chunks]
+                   for (ps, drive, pre, load, start, kw), chunks in zip(runs, plan)]
+        done = self.client.gather(futures)
+        out = []
+        for n, chunks, results in zip(sizes, plan, done):
+            v, du = np.empty(n), np.empty(n)
+            for pos, (vc, dc) in zip(chunks, results):
+                v[pos], du[pos] = vc, dc
+            out.append((v, du))
+        return out
 
     def unsteady(self, p: MotorParams, settings: SimSettings, rows=None) -> np.ndarray:
         """``|v_first - v_second|`` (m/s) per row (NaN outside ``rows``): the mean velocities of

@@ -182,15 +182,15 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
              ) -> FitResult:
     """Fit k3, mu, eps_c and the nuisances (foot gain, i.e. force amplitude, and gamma) to
     ``data`` (:func:`labrig.fit.data.load_fit_data`) from the nominal motor ``data.motor``;
-    see the module docstring. ``client``: a ``dask.distributed`` client for the global
-    stage (None: in this process)."""
+    see the module docstring. ``client``: a ``dask.distributed`` client whose workers run
+    the global stage and the large simulation batches of every stage (None: in this process)."""
     opts = options or FitOptions()
     t_start = time.perf_counter()
     vt = data.velocity
     reference_hz = float(np.median(vt["frequency_hz"])) if len(vt) else (
         float(np.median(data.amplitude["frequency_hz"])) if len(data.amplitude) else 2500.0)
     par = _start(data, opts, reference_hz)
-    groups = VelocityGroups(vt)
+    groups = VelocityGroups(vt, client)
     spc = int(opts.steps_per_cycle or data.steps_per_cycle)
     FIT_NAMES = par.names
     table = opts.parameters

@@ -117,15 +117,16 @@ def tempered_tolerance_m_s(data: FitData) -> np.ndarray:
 
 
 def nominal_slopes(par: Parametrisation, data: FitData, u: np.ndarray, settle_cycles: int,
-                   measure_cycles: int, steps_per_cycle: int
+                   measure_cycles: int, steps_per_cycle: int, client: Any = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(dv/dF0, dv/dF_L, scan model error)`` of the model at ``u`` (the nominal motor) per
     velocity point: slopes (m/s per N) by central differences of +-2 reading sigmas, as the
     local passes' (:class:`labrig.fit.problem.Problem`), with the scan's short simulations;
     the error (m/s) ``|v_scan - v_local|`` of the scan's short, coarse model against the local
-    passes' (their settle cycles, each point's window, the fine step)."""
+    passes' (their settle cycles, each point's window, the fine step); ``client``: a Dask
+    client for the simulations (:class:`labrig.fit.model.VelocityGroups`)."""
     vt = data.velocity
-    groups = VelocityGroups(vt)
+    groups = VelocityGroups(vt, client)
     pre, load = groups.preload_n, groups.load_n
     hp = 2.0 * vt["sigma_preload_n"].to_numpy(float)
     hl = 2.0 * vt["sigma_load_n"].to_numpy(float)
@@ -431,7 +432,8 @@ def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.
     progress.stage("scan", f"{len(cands)} candidates")
     # the errors in variables at the nominal motor's slopes (module docstring, item 3)
     tol = scan_tolerance_m_s(data, nominal_slopes(
-        par, data, u0, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc))
+        par, data, u0, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc,
+        client))
     costs, profiled = _evaluate(par, data, cands, opts, spc, client, rounds, tol)
     n_eval = len(cands)
     costs = _usable_first(par, data, profiled, costs, dims.size, opts.contact_margin)
