@@ -141,12 +141,18 @@ def _load() -> str:
 
 def dask_speedup(data, rounds: int = 1) -> None:
     """The full-ladder fit with a Dask client on 1 and on 2 local worker processes, one after
-    the other (``rounds`` pairs); the ratio of the best times."""
+    the other (``rounds`` pairs); the ratio of the best wall times, and the CPU seconds of this
+    process (the client and the LocalCluster's scheduler) and of each worker, which a shared
+    machine's load does not inflate: the client mostly waits while the workers run, so on an
+    idle machine 1 worker takes about client + worker CPU, and 2 workers about client + the
+    busier worker's CPU (more where a batch splits unevenly, less where the client's own work
+    overlaps the workers')."""
     from dask.distributed import Client
 
     from labrig.sweep.execute import local_cluster
 
     times: dict[int, list[float]] = {1: [], 2: []}
+    cpu: dict[int, list[tuple[float, list[float]]]] = {1: [], 2: []}
     values = {}
     for k in range(rounds):
         for n in (1, 2):
@@ -158,18 +164,28 @@ def dask_speedup(data, rounds: int = 1) -> None:
                                               ladder=False),
                              client=client)  # warm the workers' kernels
                     before = _load()
-                    t = time.perf_counter()
+                    w0 = client.run(time.process_time)
+                    t, c = time.perf_counter(), time.process_time()
                     values[n] = fit_data(data, client=client).values
                     times[n].append(time.perf_counter() - t)
+                    here = time.process_time() - c
+                    w1 = client.run(time.process_time)
+                    cpu[n].append((here, sorted((w1[a] - w0[a] for a in w0), reverse=True)))
             finally:
                 cluster.close()
-            print(f"  round {k + 1}, {n} worker{'s' if n > 1 else ''}: {times[n][-1]:.2f} s wall "
-                  f"({before} at the start, {_load()} at the end)")
+            here, workers = cpu[n][-1]
+            print(f"  round {k + 1}, {n} worker{'s' if n > 1 else ''}: {times[n][-1]:.2f} s wall; "
+                  f"CPU here {here:.2f} s, workers " + " + ".join(f"{w:.2f}" for w in workers)
+                  + f" s ({before} at the start, {_load()} at the end)")
     ratio = min(times[1]) / min(times[2])
     same = "identical" if values[1] == values[2] else "DIFFERENT"
     print(f"--scheduler, full-ladder fit: 1 worker {min(times[1]):.2f} s, 2 workers "
           f"{min(times[2]):.2f} s wall (best of {rounds}): {ratio:.2f}x (goal >= "
           f"{GOAL_DASK_SPEEDUP:g}x); parameters {same} on 1 and 2 workers")
+    idle1 = min(h + w[0] for h, w in cpu[1])
+    idle2 = min(h + w[0] for h, w in cpu[2])
+    print(f"  estimate from the CPU seconds (free of the load): 1 worker ~{idle1:.2f} s, "
+          f"2 workers ~{idle2:.2f} s: ~{idle1 / idle2:.2f}x on an idle machine")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -124,3 +124,23 @@ def test_cli_scheduler_option(cluster, archive, capsys):
     assert any(q.get("dask") for q in out["info"]["passes"])
     got = {n: out["parameters"][n]["value"] for n in expected}
     assert got == pytest.approx(expected, rel=1e-12)
+
+
+def test_chunks_keep_a_motors_points_together():
+    """A Jacobian-like batch (one motor per difference step) splits between whole motors; one
+    motor's points are dealt out alternately; every position is in exactly one chunk."""
+    from labrig.fit.model import _chunk_plan, _split
+
+    a, b, c, d = (load_motor("paper").replace(mu=m) for m in (0.2, 0.3, 0.4, 0.5))
+    four = [a] * 3 + [b] * 3 + [c] * 3 + [d] * 3
+    assert [x.tolist() for x in _split(four, 2)] == [[0, 1, 2, 3, 4, 5], [6, 7, 8, 9, 10, 11]]
+    # three motors do not halve: one chunk more, whole motors still
+    assert [x.tolist() for x in _split(four[:9], 2)] == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    assert [x.tolist() for x in _split([a] * 5, 2)] == [[0, 2, 4], [1, 3]]
+    # 12 + 24 trajectories on 2 workers: about 4 chunks of 9; the 24 (4 motors x 6 points)
+    # in 3 would put 2 motors in one chunk (12 > 1.25 x 8), so in 4 of one motor each
+    jac = [a] * 6 + [b] * 6 + [c] * 6 + [d] * 6
+    plan = _chunk_plan([[a] * 12, jac], 2)
+    for motors, chunks in zip(([a] * 12, jac), plan):
+        assert sorted(np.concatenate(chunks).tolist()) == list(range(len(motors)))
+    assert [[len(ch) for ch in chunks] for chunks in plan] == [[12], [6, 6, 6, 6]]

@@ -323,21 +323,37 @@ REMOTE_MIN_TRAJECTORIES = 8
 #: with a Dask client: chunks per worker of a call's batches (more balance a shared machine's
 #: uneven workers, fewer cost fewer round trips)
 CHUNKS_PER_WORKER = 2
+#: largest chunk of whole motors, relative to the mean chunk, before a batch is interleaved
+BLOCK_IMBALANCE = 1.25
 
 
-def _split(n: int, parts: int) -> list[np.ndarray]:
-    """Positions ``0..n-1`` dealt out into ``parts`` interleaved chunks (neighbouring points of
-    a group, alike in cost, go to different chunks)."""
+def _split(motors: Sequence[MotorParams], parts: int) -> list[np.ndarray]:
+    """Positions of a batch (trajectory ``i`` runs ``motors[i]``) in about ``parts`` chunks:
+    whole runs of one motor (a Jacobian's difference steps) kept together when they split into
+    ``parts`` (or one more or fewer) chunks, none above ``BLOCK_IMBALANCE`` times the mean, so
+    that each motor's set-up (step, start state) runs once per batch and each chunk holds the
+    same mix of points; else interleaved, so that neighbouring points (alike in cost: contact
+    loss costs several times full contact) go to different chunks."""
+    n = len(motors)
+    starts = [0] + [i for i in range(1, n) if motors[i] is not motors[i - 1]]
+    edges = starts + [n]
+    for q in (parts, parts + 1, parts - 1):  # one chunk more or fewer, for whole motors
+        if q < 1 or q > len(starts) or (q == 1 and parts > 1):
+            continue
+        chunks = [np.arange(edges[blk[0]], edges[blk[-1] + 1])
+                  for blk in np.array_split(np.arange(len(starts)), q)]
+        if max(c.size for c in chunks) <= BLOCK_IMBALANCE * n / q:
+            return chunks
     return [np.arange(k, n, parts) for k in range(min(parts, n))]
 
 
-def _chunk_plan(sizes: list[int], n_workers: int) -> list[list[np.ndarray]]:
-    """Per batch of ``sizes`` (trajectories), its chunks (positions) for ``n_workers``: about
+def _chunk_plan(batches: list[Sequence[MotorParams]], n_workers: int) -> list[list[np.ndarray]]:
+    """Per batch (its trajectories' motors), its chunks (positions, :func:`_split`): about
     ``CHUNKS_PER_WORKER * n_workers`` chunks in all, of about equal size, each within one
     batch."""
-    total = sum(sizes)
+    total = sum(len(m) for m in batches)
     target = max(1, math.ceil(total / max(1, CHUNKS_PER_WORKER * n_workers)))
-    return [_split(n, max(1, round(n / target))) if n else [] for n in sizes]
+    return [_split(m, max(1, round(len(m) / target))) if len(m) else [] for m in batches]
 
 
 class VelocityGroups:
@@ -507,7 +523,7 @@ class VelocityGroups:
         if self.client is None or sum(sizes) < REMOTE_MIN_TRAJECTORIES:
             return [steady_velocity_halves(*r[:5], **r[5]) if n else (np.zeros(0), np.zeros(0))
                     for r, n in zip(runs, sizes)]
-        plan = _chunk_plan(sizes, len(self.client.ncores()))
+        plan = _chunk_plan([r[0] for r in runs], len(self.client.ncores()))
         futures = [[self.client.submit(steady_velocity_halves, [ps[i] for i in pos], drive,
                                        pre[pos], load[pos], start[pos], **kw, pure=False)
                     for pos in chunks]
