@@ -12,7 +12,9 @@ more about the other users than about the fit):
     processes (one numba thread each; the global stage and every large simulation batch of the
     local passes, the ladder and the statistics run on the workers), 1 and 2 back to back
     (``--rounds N``: N such pairs), with the load average; goal: 2 workers at least 1.6x
-    faster than 1. ``--dask-only``: this part alone;
+    faster than 1. Beside it a load-free model of the same (each task run here and timed,
+    scheduled onto 1 or 2 workers; ``--no-model`` leaves it out). ``--dask-only``: this part
+    alone;
   * the recovery rate over the six truths of tests/test_fit.py (k3 and mu identified within
     2 sigma and 10 %), each fitted from the nominal motor;
   * the cost of one model evaluation of the velocity points: the batched time-domain run the
@@ -142,11 +144,9 @@ def _load() -> str:
 def dask_speedup(data, rounds: int = 1) -> None:
     """The full-ladder fit with a Dask client on 1 and on 2 local worker processes, one after
     the other (``rounds`` pairs); the ratio of the best wall times, and the CPU seconds of this
-    process (the client and the LocalCluster's scheduler) and of each worker, which a shared
-    machine's load does not inflate: the client mostly waits while the workers run, so on an
-    idle machine 1 worker takes about client + worker CPU, and 2 workers about client + the
-    busier worker's CPU (more where a batch splits unevenly, less where the client's own work
-    overlaps the workers')."""
+    process (the client and the LocalCluster's scheduler) and of each worker (their compute,
+    and their background threads over the wall time: ~2-4 % of a core each)."""
+
     from dask.distributed import Client
 
     from labrig.sweep.execute import local_cluster
@@ -182,10 +182,79 @@ def dask_speedup(data, rounds: int = 1) -> None:
     print(f"--scheduler, full-ladder fit: 1 worker {min(times[1]):.2f} s, 2 workers "
           f"{min(times[2]):.2f} s wall (best of {rounds}): {ratio:.2f}x (goal >= "
           f"{GOAL_DASK_SPEEDUP:g}x); parameters {same} on 1 and 2 workers")
-    idle1 = min(h + w[0] for h, w in cpu[1])
-    idle2 = min(h + w[0] for h, w in cpu[2])
-    print(f"  estimate from the CPU seconds (free of the load): 1 worker ~{idle1:.2f} s, "
-          f"2 workers ~{idle2:.2f} s: ~{idle1 / idle2:.2f}x on an idle machine")
+
+
+class _Done:
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+class TimedTasks:
+    """A stand-in for a Dask client with ``n`` workers that runs each task at once in this
+    process and times it (thread CPU seconds): ``phases`` holds, per ``gather``, the CPU
+    seconds of the tasks it waited for."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.phases: list[list[float]] = []
+        self._pending: list[float] = []
+
+    def ncores(self) -> dict[int, int]:
+        return {k: 1 for k in range(self.n)}
+
+    def submit(self, fn, *args, pure=True, **kwargs):
+        t = time.thread_time()
+        out = fn(*args, **kwargs)
+        self._pending.append(time.thread_time() - t)
+        return _Done(out)
+
+    def gather(self, futures):
+        self.phases.append(self._pending)
+        self._pending = []
+
+        def unwrap(f):
+            return [unwrap(g) for g in f] if isinstance(f, list) else f.result()
+        return unwrap(futures)
+
+
+def _makespan(tasks: list[float], n: int) -> float:
+    """Seconds until ``n`` workers finish ``tasks`` (CPU seconds) taken in order by the first
+    free worker."""
+    free = [0.0] * n
+    for t in tasks:
+        k = free.index(min(free))
+        free[k] += t
+    return max(free)
+
+
+def dask_model(data) -> None:
+    """A load-free model of the fit on 1 and 2 workers: each task of the fit's chunk plan for
+    ``n`` workers run here (one numba thread) and timed, each ``gather``'s tasks scheduled onto
+    ``n`` workers, plus this process's own CPU seconds between them; Dask's round trips (a few
+    ms each on an idle machine) are not in it."""
+    import numba
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        model = {}
+        for n in (1, 2):
+            tasks = TimedTasks(n)
+            c = time.thread_time()
+            fit_data(data, client=tasks)
+            total = time.thread_time() - c
+            own = total - sum(sum(ph) for ph in tasks.phases)
+            model[n] = own + sum(_makespan(ph, n) for ph in tasks.phases)
+            print(f"  model, {n} worker{'s' if n > 1 else ''}: {model[n]:.2f} s ({own:.2f} s "
+                  f"here, {sum(len(ph) for ph in tasks.phases)} tasks in {len(tasks.phases)} "
+                  f"round trips; {_load()})")
+    finally:
+        numba.set_num_threads(threads)
+    print(f"  load-free model: 1 worker {model[1]:.2f} s, 2 workers {model[2]:.2f} s: "
+          f"{model[1] / model[2]:.2f}x")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -194,7 +263,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dask-only", action="store_true",
                     help="only the fit with a Dask client on 1 and 2 local workers")
     ap.add_argument("--rounds", type=int, default=1,
-                    help="pairs of (1 worker, 2 workers) fits for --dask-only's part")
+                    help="pairs of (1 worker, 2 workers) fits in the Dask part")
+    ap.add_argument("--no-model", action="store_true",
+                    help="without the Dask part's load-free model (two more fits here)")
     args = ap.parse_args(argv or [])
     logging.getLogger("labrig.fit").setLevel(logging.ERROR)
     truth = load_motor("paper").replace(**TRUTHS["stiff"])
@@ -209,6 +280,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"typical campaign: {len(data.amplitude)} amplitude + {len(data.velocity)} "
                   f"velocity points; {_load()}")
             dask_speedup(data, args.rounds)
+            if not args.no_model:
+                dask_model(data)
             return
         # today's local fit (before the global stage): started at the truth, 100-cycle windows
         truth_file = os.path.join(tmp, "truth.toml")
@@ -245,6 +318,8 @@ def main(argv: list[str] | None = None) -> None:
               f"{search['starts']} starts; {info['simulator_runs']} simulator runs, "
               f"{info['simulated_trajectories']} trajectories")
         dask_speedup(data, args.rounds)
+        if not args.no_model:
+            dask_model(data)
         for n in result.names:
             est = result.parameters[n]
             print(f"  {n:<20} {est.value:.5g} ± {est.std_error:.3g}  truth {est.truth:.5g}  "
