@@ -370,6 +370,7 @@ class VelocityGroups:
     def __init__(self, velocity: pd.DataFrame, client: Any = None):
         self.table = velocity
         self.client = client
+        self._n_workers: int | None = None  # asked of the scheduler once, at the first chunks
         win = (velocity["window_cycles"].to_numpy(int) if "window_cycles" in velocity.columns
                else np.full(len(velocity), DEFAULT_WINDOW_CYCLES))
         keys = list(zip(velocity["frequency_hz"], velocity["vpp_v"], velocity["offset_v"],
@@ -523,7 +524,9 @@ class VelocityGroups:
         if self.client is None or sum(sizes) < REMOTE_MIN_TRAJECTORIES:
             return [steady_velocity_halves(*r[:5], **r[5]) if n else (np.zeros(0), np.zeros(0))
                     for r, n in zip(runs, sizes)]
-        plan = _chunk_plan([r[0] for r in runs], len(self.client.ncores()))
+        if self._n_workers is None:
+            self._n_workers = max(1, len(self.client.ncores()))
+        plan = _chunk_plan([r[0] for r in runs], self._n_workers)
         futures = [[self.client.submit(steady_velocity_halves, [ps[i] for i in pos], drive,
                                        pre[pos], load[pos], start[pos], **kw, pure=False)
                     for pos in chunks]
