@@ -25,6 +25,11 @@ Models:
   parameter vector, with fixed settle and measure cycles and the mover started at the measured
   velocity (so the model is a smooth, deterministic function of the parameters); many
   parameter vectors share one batched run per drive (:meth:`VelocityGroups.velocities_many`).
+
+With a Dask client (:class:`VelocityGroups`'s ``client``), a batch of at least
+``REMOTE_MIN_TRAJECTORIES`` new trajectories is split into chunks run on the workers (every
+trajectory of a batch depends on its own inputs only, so the results are the same bit for bit);
+smaller batches run here, where the round trip would cost more than the chunks save.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
@@ -131,7 +136,10 @@ class Parametrisation:
         """Physical values of the fitted and derived parameters at ``u``."""
         u = np.asarray(u, dtype=float)
         out = {q.name: q.from_u(float(u[j]), self.start[q.name]) for j, q in enumerate(self.table)}
-        k3_motor = self.base.replace(k3_n_per_m=out.get("k3_n_per_m", self.base.k3_n_per_m))
+        # |H1(f_ref)| at k3 and at the held rows' values (the drive-end mass moves the mode)
+        k3_motor = self.base.replace(k3_n_per_m=out.get("k3_n_per_m", self.base.k3_n_per_m),
+                                     **{q.motor_field: out[q.name] for q in self.table
+                                        if q.role == "held" and q.motor_field})
         if "foot_gain_m_per_v" in out:
             out["force_gain_n_per_v"] = out["foot_gain_m_per_v"] / float(
                 _h1_abs(k3_motor, self.reference_hz))
@@ -307,6 +315,47 @@ class SimSettings:
     steps_per_cycle: int
 
 
+#: trajectories a :class:`VelocityGroups` remembers before it forgets them all
+CACHE_TRAJECTORIES = 20000
+#: with a Dask client: the fewest new trajectories of one call sent to the workers (a round
+#: trip costs about as much as a few trajectories; docs/research/fit-dask.md)
+REMOTE_MIN_TRAJECTORIES = 8
+#: with a Dask client: chunks per worker of a call's batches (more balance a shared machine's
+#: uneven workers, fewer cost fewer round trips)
+CHUNKS_PER_WORKER = 2
+#: largest chunk of whole motors, relative to the mean chunk, before a batch is interleaved
+BLOCK_IMBALANCE = 1.25
+
+
+def _split(motors: Sequence[MotorParams], parts: int) -> list[np.ndarray]:
+    """Positions of a batch (trajectory ``i`` runs ``motors[i]``) in about ``parts`` chunks:
+    whole runs of one motor (a Jacobian's difference steps) kept together when they split into
+    ``parts`` (or one more or fewer) chunks, none above ``BLOCK_IMBALANCE`` times the mean, so
+    that each motor's set-up (step, start state) runs once per batch and each chunk holds the
+    same mix of points; else interleaved, so that neighbouring points (alike in cost: contact
+    loss costs several times full contact) go to different chunks."""
+    n = len(motors)
+    starts = [0] + [i for i in range(1, n) if motors[i] is not motors[i - 1]]
+    edges = starts + [n]
+    for q in (parts, parts + 1, parts - 1):  # one chunk more or fewer, for whole motors
+        if q < 1 or q > len(starts) or (q == 1 and parts > 1):
+            continue
+        chunks = [np.arange(edges[blk[0]], edges[blk[-1] + 1])
+                  for blk in np.array_split(np.arange(len(starts)), q)]
+        if max(c.size for c in chunks) <= BLOCK_IMBALANCE * n / q:
+            return chunks
+    return [np.arange(k, n, parts) for k in range(min(parts, n))]
+
+
+def _chunk_plan(batches: list[Sequence[MotorParams]], n_workers: int) -> list[list[np.ndarray]]:
+    """Per batch (its trajectories' motors), its chunks (positions, :func:`_split`): about
+    ``CHUNKS_PER_WORKER * n_workers`` chunks in all, of about equal size, each within one
+    batch."""
+    total = sum(len(m) for m in batches)
+    target = max(1, math.ceil(total / max(1, CHUNKS_PER_WORKER * n_workers)))
+    return [_split(m, max(1, round(len(m) / target))) if len(m) else [] for m in batches]
+
+
 class VelocityGroups:
     """The velocity points split into drive groups (frequency, Vpp, offset, direction and
     measurement window in drive cycles); each group is simulated as one batch per parameter
@@ -315,10 +364,13 @@ class VelocityGroups:
     ``index[g]`` are the row numbers (in the velocity table) of group ``g``, ``drives[g]`` its
     :class:`StackDrive`, ``windows[g]`` its window (cycles). ``calls`` / ``trajectories`` count
     the batched runs (one per drive group simulated, whatever the number of variants or
-    motors in it) and the trajectories they ran."""
+    motors in it) and the trajectories they ran. ``client``: a ``dask.distributed`` client whose
+    workers run the large batches (module docstring; None: all here)."""
 
-    def __init__(self, velocity: pd.DataFrame):
+    def __init__(self, velocity: pd.DataFrame, client: Any = None):
         self.table = velocity
+        self.client = client
+        self._n_workers: int | None = None  # asked of the scheduler once, at the first chunks
         win = (velocity["window_cycles"].to_numpy(int) if "window_cycles" in velocity.columns
                else np.full(len(velocity), DEFAULT_WINDOW_CYCLES))
         keys = list(zip(velocity["frequency_hz"], velocity["vpp_v"], velocity["offset_v"],
@@ -333,6 +385,8 @@ class VelocityGroups:
         self.start_m_s = velocity["velocity_m_s"].to_numpy(float)
         self.calls = 0
         self.trajectories = 0
+        #: trajectories already run: key -> (velocity m/s, unsteadiness m/s)
+        self._cache: dict[tuple, tuple[float, float]] = {}
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -406,31 +460,85 @@ class VelocityGroups:
 
     def _grouped_halves(self, jobs: list, settings: SimSettings, measure_cycles: int | None,
                         step_factor: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """:meth:`_grouped` and each job's unsteadiness (:func:`steady_velocity_halves`)."""
+        """:meth:`_grouped` and each job's unsteadiness (:func:`steady_velocity_halves`). A
+        trajectory already run (same motor, row, preload, load and settings) is taken from the
+        cache instead: each trajectory of a batch is independent of the others (bit for bit),
+        and a fit asks for many twice (the model at a pass's end and at the next one's start,
+        a Jacobian's steps at the optimum and the statistics' central ones)."""
         n = len(self.table)
         outs = [np.full(n, np.nan) for _ in jobs]
         unsteady = [np.full(n, np.nan) for _ in jobs]
-        for g, (drive, idx_g) in enumerate(zip(self.drives, self.index)):
+        if len(self._cache) > CACHE_TRAJECTORIES:
+            self._cache.clear()
+        batches = []  # per drive group with points: (g, setting, parts, keys, new, where)
+        for g, idx_g in enumerate(self.index):
             parts = [idx_g if r is None else idx_g[np.isin(idx_g, r)] for *_, r in jobs]
             if sum(a.size for a in parts) == 0:
                 continue
-            motors = [job[0] for job, a in zip(jobs, parts) for _ in range(a.size)]
-            pre = np.concatenate([np.asarray(job[1], float)[a] for job, a in zip(jobs, parts)])
-            lo = np.concatenate([np.asarray(job[2], float)[a] for job, a in zip(jobs, parts)])
-            start = np.concatenate([self.start_m_s[a] for a in parts])
-            v, du = steady_velocity_halves(
-                motors, drive, np.maximum(pre, 0.0), lo, start,
-                settle_cycles=settings.settle_cycles[g],
-                measure_cycles=measure_cycles or settings.measure_cycles or self.windows[g],
-                steps_per_cycle=settings.steps_per_cycle, step_factor=step_factor)
-            self.calls += 1
-            self.trajectories += int(pre.size)
+            setting = (g, settings.settle_cycles[g],
+                       measure_cycles or settings.measure_cycles or self.windows[g],
+                       settings.steps_per_cycle, float(step_factor))
+            keys: list[tuple] = []  # per trajectory
+            todo: dict[tuple, int] = {}  # new keys -> position in the batch
+            where: list[tuple[MotorParams, int, float, float]] = []
+            for job, a in zip(jobs, parts):
+                pre_j = np.maximum(np.asarray(job[1], float)[a], 0.0)
+                lo_j = np.asarray(job[2], float)[a]
+                for i, f, w in zip(a, pre_j, lo_j):
+                    key = (job[0], int(i), float(f), float(w)) + setting
+                    keys.append(key)
+                    if key not in self._cache and key not in todo:
+                        todo[key] = len(where)
+                        where.append((job[0], int(i), float(f), float(w)))
+            batches.append((g, setting, parts, keys, todo, where))
+        runs = [self._batch_args(g, setting, where, step_factor)
+                for g, setting, _, _, _, where in batches]
+        for (_, _, _, _, todo, where), (v, du) in zip(batches, self._run(runs)):
+            if where:
+                self.calls += 1
+                self.trajectories += len(where)
+                for key, k in todo.items():
+                    self._cache[key] = (float(v[k]), float(du[k]))
+        for g, _, parts, keys, _, _ in batches:
             k0 = 0
             for k, a in enumerate(parts):
-                outs[k][a] = v[k0:k0 + a.size]
-                unsteady[k][a] = du[k0:k0 + a.size]
+                got = [self._cache[key] for key in keys[k0:k0 + a.size]]
+                outs[k][a] = [q[0] for q in got]
+                unsteady[k][a] = [q[1] for q in got]
                 k0 += a.size
         return outs, unsteady
+
+    def _batch_args(self, g: int, setting: tuple, where: list, step_factor: float) -> tuple:
+        """Arguments of :func:`steady_velocity_halves` for the new trajectories ``where``
+        (motor, row, preload, load) of group ``g`` at ``setting``."""
+        return ([q[0] for q in where], self.drives[g], np.array([q[2] for q in where]),
+                np.array([q[3] for q in where]), self.start_m_s[[q[1] for q in where]],
+                dict(settle_cycles=setting[1], measure_cycles=setting[2],
+                     steps_per_cycle=setting[3], step_factor=step_factor))
+
+    def _run(self, runs: list[tuple]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:func:`steady_velocity_halves` of each batch ``(motors, drive, preload, load, start,
+        keywords)``: here, or with a client and at least ``REMOTE_MIN_TRAJECTORIES`` in all,
+        in chunks on its workers (all submitted before any is gathered)."""
+        sizes = [len(r[0]) for r in runs]
+        if self.client is None or sum(sizes) < REMOTE_MIN_TRAJECTORIES:
+            return [steady_velocity_halves(*r[:5], **r[5]) if n else (np.zeros(0), np.zeros(0))
+                    for r, n in zip(runs, sizes)]
+        if self._n_workers is None:
+            self._n_workers = max(1, len(self.client.ncores()))
+        plan = _chunk_plan([r[0] for r in runs], self._n_workers)
+        futures = [[self.client.submit(steady_velocity_halves, [ps[i] for i in pos], drive,
+                                       pre[pos], load[pos], start[pos], **kw, pure=False)
+                    for pos in chunks]
+                   for (ps, drive, pre, load, start, kw), chunks in zip(runs, plan)]
+        done = self.client.gather(futures)
+        out = []
+        for n, chunks, results in zip(sizes, plan, done):
+            v, du = np.empty(n), np.empty(n)
+            for pos, (vc, dc) in zip(chunks, results):
+                v[pos], du[pos] = vc, dc
+            out.append((v, du))
+        return out
 
     def unsteady(self, p: MotorParams, settings: SimSettings, rows=None) -> np.ndarray:
         """``|v_first - v_second|`` (m/s) per row (NaN outside ``rows``): the mean velocities of
