@@ -29,7 +29,9 @@ typecheck: $(STAMP)
 # the Any count is asserted against its budget by tests/test_layers.py, and printed first.
 # The suite runs on TEST_WORKERS pytest-xdist processes (0: in this process), one test file at
 # a time each (--dist loadfile), so a module's fixtures (a campaign, a fit, a LocalCluster) are
-# built once; every port is picked free, every file is in the worker's own tmp_path.
+# built once, the longest files first (tests/conftest.py; the fits of the truths are shared
+# between the workers, tests/fit_shared.py); every port is picked free, every file is in the
+# worker's own tmp_path.
 TEST_WORKERS ?= 2
 test: typecheck
 	$(BIN)/python tests/test_layers.py

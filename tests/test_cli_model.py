@@ -1,7 +1,9 @@
 """``labrig model summary`` / ``curves``: output against direct calls of the physics functions
 and the time-domain simulator."""
 
+import contextlib
 import csv
+import io
 import json
 import math
 
@@ -90,9 +92,18 @@ def test_curves_write_csv_and_png(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
 
 
-def test_real_time_domain_summary(capsys):
-    assert main(["model", "summary", "--json"]) == 0
-    s = json.loads(capsys.readouterr().out)
+@pytest.fixture(scope="module")
+def default_summary():
+    """``labrig model summary --json`` at the defaults, parsed (one run, ~40 s, for the tests
+    that read it)."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["model", "summary", "--json"]) == 0
+    return json.loads(out.getvalue())
+
+
+def test_real_time_domain_summary(default_summary):
+    s = default_summary
     td = s["time_domain"]
     assert td["available"] is True
     assert len(td["mean_velocity_mm_s"]) == len(td["spread_mm_s"]) == 8
@@ -112,13 +123,12 @@ def test_bad_preset_is_an_error(capsys):
     assert "unknown motor preset" in capsys.readouterr().err
 
 
-def test_summary_reports_the_time_domain_stall(capsys):
+def test_summary_reports_the_time_domain_stall(default_summary):
     """The printed stall force is where the time-domain velocity crosses zero (checked here on
     a finer load grid of its own)."""
     from labrig.physics import simulate
     from labrig.physics.kinematics import StackDrive
-    assert main(["model", "summary", "--json"]) == 0
-    td = json.loads(capsys.readouterr().out)["time_domain"]
+    td = default_summary["time_domain"]
     loads = np.linspace(0.40, 0.50, 21)
     v = simulate.thrust_velocity_curve(load_motor("paper"), StackDrive.symmetric(), 4.0,
                                        loads).mean_velocity_m_s
