@@ -9,7 +9,8 @@ import pytest
 #: the modules that take the most CPU time (docs/research/test-time.md), longest first: run first,
 #: so that the two xdist workers of ``make test`` (``--dist loadfile --no-loadscope-reorder``)
 #: finish together instead of one starting a long module at the end; the rest follow in file order
-LONGEST_FIRST = ("test_fit.py", "test_fit_paths.py", "test_cli_model.py", "test_fit_ladder.py",
+LONGEST_FIRST = ("test_targets_bench.py", "test_fit.py", "test_targets_bench_campaign.py",
+                 "test_fit_paths.py", "test_cli_model.py", "test_fit_ladder.py",
                  "test_fit_archive.py", "test_sweep.py", "test_errors.py", "test_fit_progress.py",
                  "test_cli_properties.py", "test_adaptive_run.py", "test_reference_solver.py")
 
@@ -51,6 +52,17 @@ def _cpu_seconds() -> float:
     return time.process_time() + children.ru_utime + children.ru_stime
 
 
+_FAILED = pytest.StashKey[bool]()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Note a failed or erroring setup, call or teardown for ``LABRIG_TEST_TIMES``."""
+    report = (yield).get_result()
+    if report.failed:
+        item.stash[_FAILED] = True
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """With ``LABRIG_TEST_TIMES=<dir>``, append each test's wall and CPU seconds (setup, call
@@ -68,7 +80,7 @@ def pytest_runtest_protocol(item, nextitem):
     wall0, cpu0 = time.perf_counter(), _cpu_seconds()
     yield
     row = {"test": item.nodeid, "wall_s": time.perf_counter() - wall0,
-           "cpu_s": _cpu_seconds() - cpu0}
+           "cpu_s": _cpu_seconds() - cpu0, "failed": item.stash.get(_FAILED, False)}
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, f"{worker}.jsonl"), "a") as f:
