@@ -1,4 +1,5 @@
-"""Fixtures shared by several test modules, and the session's SIGINT disposition."""
+"""Fixtures shared by several test modules, the session's SIGINT disposition, the order the
+modules run in, and the per-test time record (``LABRIG_TEST_TIMES``)."""
 
 from __future__ import annotations
 
