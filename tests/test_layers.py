@@ -28,7 +28,7 @@ ARCHITECTURE = ROOT / "docs" / "architecture.md"
 #: the most uses of ``typing.Any`` (:func:`count_any`) the package may have; lower it when a
 #: change removes some (445 by this count on main at 8676a90; 118 after the typed bench sections,
 #: JSON and snapshot types of issue 19; the fit package holds 43 of them)
-ANY_BUDGET = 118
+ANY_BUDGET = 114
 
 
 def modules() -> dict[str, Path]:

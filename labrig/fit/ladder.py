@@ -35,7 +35,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -56,6 +56,14 @@ LADDER_PASSES = 2
 LADDER_NFEV = 15
 #: Gauss-Newton iterations of a held row's probe (:func:`held_row_probes`), the Jacobian frozen
 PROBE_ITERATIONS = 2
+
+
+class HeldProbe(TypedDict):
+    """A held row's probe (:func:`held_row_probes`): the row, the coordinates at the probe's
+    optimum, and its chi-squared minus the optimum's."""
+    row: int
+    u: np.ndarray
+    delta_chi2: float
 
 
 @dataclass(frozen=True)
@@ -240,7 +248,7 @@ def _probe_values(par: Parametrisation, j: int, u_held: float) -> list[float]:
 
 
 def held_row_probes(par: Parametrisation, problem: Problem, x: np.ndarray,
-                    jac_free: np.ndarray, free: np.ndarray) -> list[dict[str, Any]]:
+                    jac_free: np.ndarray, free: np.ndarray) -> list[HeldProbe]:
     """Each ``held`` row (the drive-end mass) moved to the probes of :func:`_probe_values` with
     the free coordinates refitted, by Gauss-Newton steps with the optimum's Jacobian
     ``jac_free`` frozen (selection and effective errors held). A secant where
@@ -255,7 +263,7 @@ def held_row_probes(par: Parametrisation, problem: Problem, x: np.ndarray,
     r0 = problem.residual(x)
     chi0 = float(r0 @ r0)
     lo, hi = problem.bounds()
-    out = []
+    out: list[HeldProbe] = []
     for j in held_rows:
         for uj in _probe_values(par, j, float(problem.u_base[j])):
             q = copy.copy(problem)
@@ -283,7 +291,7 @@ def held_row_probes(par: Parametrisation, problem: Problem, x: np.ndarray,
 
 
 def probe_errors(par: Parametrisation, u: np.ndarray, sigma: np.ndarray, names: list[str],
-                 probes: list[dict[str, Any]]) -> dict[int, np.ndarray]:
+                 probes: list[HeldProbe]) -> dict[int, np.ndarray]:
     """Per held row: the errors of ``names`` (``sigma`` at the optimum ``u``) widened by its
     probes, ``sqrt(sigma^2 + delta^2 / max(delta_chi2, 1))`` with ``delta`` the parameter's
     shift to the probe's optimum (the largest over the row's probes). For a model linear in the

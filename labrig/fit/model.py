@@ -37,7 +37,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import pandas as pd
@@ -47,6 +47,9 @@ from labrig.physics.kinematics import StackDrive, tip_motion
 from labrig.physics.params import MotorParams
 from labrig.fit.data import DEFAULT_WINDOW_CYCLES
 from labrig.fit.parameters import DERIVED, PARAMETERS, FitParameter, fit_names
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = ["FIT_NAMES", "DERIVED_NAMES", "UNITS", "Parametrisation",
            "amplitude_model_m", "contact_force_amplitude_n", "steady_velocity_m_s",
@@ -367,7 +370,7 @@ class VelocityGroups:
     motors in it) and the trajectories they ran. ``client``: a ``dask.distributed`` client whose
     workers run the large batches (module docstring; None: all here)."""
 
-    def __init__(self, velocity: pd.DataFrame, client: Any = None):
+    def __init__(self, velocity: pd.DataFrame, client: Client | None = None):
         self.table = velocity
         self.client = client
         self._n_workers: int | None = None  # asked of the scheduler once, at the first chunks

@@ -48,7 +48,7 @@ from labrig.fit.passes import SETTLE_SIGMA, run_passes, settle
 from labrig.fit.problem import Problem
 from labrig.fit.result import FitResult, ParameterEstimate
 from labrig.fit.search import global_search, profile_foot_gain
-from labrig.fit.statistics import physical_errors, secant_widened, statistics
+from labrig.fit.statistics import Statistics, physical_errors, secant_widened, statistics
 from labrig.physics import simulate
 from labrig.fit.verdicts import chi2_low_note, fit_failures, parameter_reasons
 
@@ -435,8 +435,8 @@ def _closed_form_note(p: Any, velocity: Any) -> dict[str, Any]:
 
 
 def _settled(par: Parametrisation, problem: Problem, x: np.ndarray, free: np.ndarray,
-             st: dict[str, Any], considered: np.ndarray, u_start: np.ndarray
-             ) -> tuple[np.ndarray, dict[str, Any], dict[str, float]]:
+             st: Statistics, considered: np.ndarray, u_start: np.ndarray
+             ) -> tuple[np.ndarray, Statistics, dict[str, float]]:
     """:func:`labrig.fit.passes.settle` from the passes' end ``x`` with the statistics' ``st``
     Jacobian; the statistics again where it moved; the errors checked by secants
     (:func:`labrig.fit.statistics.secant_widened`, ``u_start`` the passes' start). Returns

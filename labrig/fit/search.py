@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -64,6 +64,9 @@ from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, ampli
 from labrig.fit.problem import amplitude_contact_force_n, amplitude_selection, \
     velocity_selection
 from labrig.fit.verdicts import MAX_LEFT_OUT_FRACTION
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = ["global_search", "profile_foot_gain", "candidate_costs", "refine_candidate", "scan_tolerance_m_s",
            "nominal_slopes", "tempered_tolerance_m_s", "SEARCH_CAP", "SCAN_FLOOR", "SCAN_MODEL_REL", "SCAN_STEP_FACTOR"]
@@ -117,7 +120,7 @@ def tempered_tolerance_m_s(data: FitData) -> np.ndarray:
 
 
 def nominal_slopes(par: Parametrisation, data: FitData, u: np.ndarray, settle_cycles: int,
-                   measure_cycles: int, steps_per_cycle: int, client: Any = None
+                   measure_cycles: int, steps_per_cycle: int, client: Client | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(dv/dF0, dv/dF_L, scan model error)`` of the model at ``u`` (the nominal motor) per
     velocity point: slopes (m/s per N) by central differences of +-2 reading sigmas, as the
@@ -295,7 +298,7 @@ def candidate_costs(par: Parametrisation, data: FitData, candidates: list[np.nda
     return costs.reshape(len(out), 2), out, v
 
 
-def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.ndarray],
+def _chunked(client: Client | None, par: Parametrisation, data: FitData, cands: list[np.ndarray],
              args: tuple[int, int, int], lateral_rounds: int,
              velocities: list[np.ndarray] | None, tol: np.ndarray
              ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
@@ -313,7 +316,7 @@ def _chunked(client: Any, par: Parametrisation, data: FitData, cands: list[np.nd
 
 
 def _evaluate(par: Parametrisation, data: FitData, cands: list[np.ndarray], opts: Any, spc: int,
-              client: Any, lateral_rounds: int, tol: np.ndarray
+              client: Client | None, lateral_rounds: int, tol: np.ndarray
               ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Scan costs (``(n, 2)``, :func:`candidate_costs`) and profiled candidates: every
     candidate at its own gamma, then the better half by the tempered cost (at least
@@ -380,7 +383,7 @@ def refine_candidate(par: Parametrisation, data: FitData, u0: np.ndarray, dims: 
 
 
 def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], dims: np.ndarray,
-                opts: Any, spc: int, client: Any) -> list[np.ndarray]:
+                opts: Any, spc: int, client: Client | None) -> list[np.ndarray]:
     args = (dims, int(opts.search_settle_cycles), int(opts.search_measure_cycles), spc,
             int(opts.search_refine_nfev))
     if client is None:
@@ -409,7 +412,7 @@ def _usable_first(par: Parametrisation, data: FitData, us: list[np.ndarray], cos
 
 
 def global_search(par: Parametrisation, data: FitData, u0: np.ndarray, free: np.ndarray,
-                  opts: Any, spc: int, passes: list[dict], client: Any = None) -> np.ndarray:
+                  opts: Any, spc: int, passes: list[dict], client: Client | None = None) -> np.ndarray:
     """Best candidate of the scan and multi-start (module docstring), as coordinates ``u``
     (foot gain profiled); ``u0`` (the nominal motor) is always a candidate. ``opts``:
     :class:`labrig.fit.procedure.FitOptions` (``search_points``, ``search_starts``,

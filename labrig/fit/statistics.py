@@ -19,7 +19,10 @@ from scipy.stats import chi2 as chi2_dist
 from labrig.fit.model import Parametrisation
 from labrig.fit.problem import Problem
 
-__all__ = ["covariance", "statistics", "physical_errors"]
+#: what :func:`statistics` returns (chi2, dof, covariances, the Jacobian, ...)
+Statistics = dict[str, Any]
+
+__all__ = ["covariance", "statistics", "physical_errors", "secant_widened", "Statistics"]
 
 
 def covariance(jac: np.ndarray, n_par: int) -> np.ndarray:
@@ -44,7 +47,7 @@ def covariance(jac: np.ndarray, n_par: int) -> np.ndarray:
 
 
 def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
-               band_sigma: float = 3.0, considered: np.ndarray | None = None) -> dict[str, Any]:
+               band_sigma: float = 3.0, considered: np.ndarray | None = None) -> Statistics:
     """chi2, dof, p-value and the covariances of the coordinates: ``cov_cond`` with only
     ``free`` fitted, ``cov_all`` with every ``considered`` coordinate free (default all; the
     model ladder's terms not kept are not; scaled by chi2/dof when > 1). Coordinates outside
@@ -105,8 +108,8 @@ SECANT_SIGMAS = 2.0
 SECANT_MAX_FACTOR = 10.0
 
 
-def secant_widened(problem: Problem, x, free: np.ndarray, st: dict[str, Any],
-                   start=None) -> tuple[dict[str, Any], np.ndarray]:
+def secant_widened(problem: Problem, x, free: np.ndarray, st: Statistics,
+                   start: np.ndarray | None = None) -> tuple[Statistics, np.ndarray]:
     """The errors of the free coordinates checked against the chi-squared itself: each is
     moved ``SECANT_SIGMAS`` standard errors either way, the others along with it by their
     linear regression on it (``cov[:, k] / sigma_k``: the linear profile), and chi-squared is
@@ -147,8 +150,8 @@ def secant_widened(problem: Problem, x, free: np.ndarray, st: dict[str, Any],
         delta = np.abs(xs - np.asarray(x, float))
         sig = np.sqrt(np.clip(np.diag(cov), 0, None))
         with np.errstate(invalid="ignore", divide="ignore"):
-            f = np.where(sig > 0, delta / math.sqrt(max(rise, 1.0)) / sig, 1.0)
-        factors = np.maximum(factors, np.minimum(np.nan_to_num(f, nan=1.0), SECANT_MAX_FACTOR))
+            fs = np.where(sig > 0, delta / math.sqrt(max(rise, 1.0)) / sig, 1.0)
+        factors = np.maximum(factors, np.minimum(np.nan_to_num(fs, nan=1.0), SECANT_MAX_FACTOR))
     if np.all(factors == 1.0):
         return st, factors
     out = dict(st)
