@@ -83,8 +83,8 @@ def velocity_selection(p: MotorParams, data: FitData, groups: VelocityGroups,
     return np.array([i for i in range(n) if i not in reasons], dtype=int), reasons
 
 
-#: a velocity difference of a central (statistics') Jacobian step counts only above this many
-#: standard errors of the difference of two trajectories of the point's unsteadiness
+#: a velocity difference of a Jacobian step counts in the statistics' errors only above this
+#: many standard errors of the difference of two trajectories of the point's unsteadiness
 #: (``model_sigma``)
 FD_NOISE_SIGMAS = 2.0
 
@@ -222,9 +222,16 @@ class Problem:
         return np.flatnonzero(np.abs(self.pre - df) < band_sigma * self.f_sigma)
 
     def jacobian(self, x, phys=None, central: bool = False) -> np.ndarray:
+        """``d residual / d u[phys]``: the first of :meth:`jacobians`."""
+        return self.jacobians(x, phys, central)[0]
+
+    def jacobians(self, x, phys=None, central: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """``d residual / d u[phys]`` (``phys`` default: the free coordinates); forward
         differences with each row's ``fd_step`` (central if ``central``); amplitude columns
-        from the cheap linear model by central differences."""
+        from the cheap linear model by central differences. Returns (the Jacobian,
+        the same with each velocity difference within the trajectories' own unsteadiness set
+        to 0, :data:`FD_NOISE_SIGMAS`), from the same simulations."""
         x = np.asarray(x, float)
         phys = self.idx if phys is None else np.asarray(phys, int)
         u = self.split(x)
@@ -232,6 +239,7 @@ class Problem:
         lo_b, hi_b = self.par.bounds()
         steps = self.par.fd_steps()
         jac = np.zeros((self.n_amp + self.n_vel, phys.size))
+        jac_f = jac.copy()
         a_sl = slice(0, self.n_amp)
         v_sl = slice(self.n_amp, self.n_amp + self.n_vel)
         columns = []  # (column, up, down or None, denominator)
@@ -257,15 +265,16 @@ class Problem:
             us = [q for _, up, dn, _ in columns for q in ((up,) if dn is None else (up, dn))]
             vs = iter(v[self.used] for v in self.groups.velocities_many(
                 [self.par.motor(q) for q in us], self.settings, rows=self.used))
-            # for the statistics (central): a difference within the trajectories' own
+            # floored (the statistics' errors): a difference within the trajectories' own
             # unsteadiness (hammering, contact loss) is not a slope; its entry is 0, so it adds
-            # no information and the errors widen. The optimiser keeps every difference: it
-            # needs a direction, not an error
-            floor = (FD_NOISE_SIGMAS * np.sqrt(2.0) * self.model_sigma if central
-                     else np.zeros(self.n_vel))
+            # no information and the errors widen. The optimiser, the ladder's screens and the
+            # probes take every difference: they need a direction, not an error
+            floor = FD_NOISE_SIGMAS * np.sqrt(2.0) * self.model_sigma
             for c, _, dn, denom in columns:
                 vu = next(vs)
                 vd = v0 if dn is None else next(vs)
                 diff = vu - vd
-                jac[v_sl, c] = -self._whiten(np.where(np.abs(diff) > floor, diff, 0.0) / denom)
-        return jac
+                jac[v_sl, c] = -self._whiten(diff / denom)
+                jac_f[v_sl, c] = -self._whiten(np.where(np.abs(diff) > floor, diff, 0.0) / denom)
+        jac_f[a_sl] = jac[a_sl]
+        return jac, jac_f

@@ -57,7 +57,8 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     considered = np.ones(par.n, bool) if considered is None else np.asarray(considered, bool)
     cons = np.flatnonzero(considered | free)
     jac = np.zeros((r.size, par.n))
-    jac[:, cons] = problem.jacobian(x, phys=cons, central=True)
+    jac_f = np.zeros((r.size, par.n))  # for the errors (Problem.jacobian's ``floored``)
+    jac[:, cons], jac_f[:, cons] = problem.jacobians(x, phys=cons, central=True)
     n_data = int(r.size)
     n_free = int(free.sum())
     dof = n_data - n_free
@@ -66,7 +67,7 @@ def statistics(par: Parametrisation, problem: Problem, x, free: np.ndarray,
     scale = red if (math.isfinite(red) and red > 1.0) else 1.0
     keep = np.ones(r.size, bool)
     keep[problem.n_amp + problem.near_boundary(x, band_sigma)] = False
-    jk = jac[keep]
+    jk = jac_f[keep]
     cov_all = np.full((par.n, par.n), np.nan)
     # "all free" is every fit parameter: a held row (never fitted) stays known, not infinite
     np.fill_diagonal(cov_all, [0.0 if q.role == "held" else np.inf for q in par.table])
