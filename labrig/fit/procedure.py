@@ -238,8 +238,6 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
                         "the other errors are conditional on it ('std_error_all_free': with "
                         "eps_c free)")
             log.info(eps_note)
-    x, st, unsettled = _settled(par, problem, x, free, st, ~is_term & ~is_held, u_start)
-    u = problem.split(x)
     ladder: list[LadderStep] = []
     held_terms: dict[int, np.ndarray] = {}
     if opts.ladder and len(vt) and (is_term | is_held).any():
@@ -248,9 +246,11 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             jac_free=st["jac"][:, np.flatnonzero(free)])
         if any(s.kept for s in ladder[1:]):
             st = statistics(par, problem, x, free, considered=(~is_term & ~is_held) | free)
-            x, st, unsettled = _settled(par, problem, x, free, st,
-                                        (~is_term & ~is_held) | free, u_start)
-            u = problem.split(x)
+    # the kept model's end settled and its errors checked (the ladder starts from the passes'
+    # own end: a settled base would change the terms its greedy steps try)
+    x, st, unsettled = _settled(par, problem, x, free, st, (~is_term & ~is_held) | free,
+                                u_start)
+    u = problem.split(x)
     names = list(reported_names(table))
     sig_c, corr_c, covp_c = physical_errors(par, u, st["cov_cond"], names)
     sig_a, corr_a, _ = physical_errors(par, u, st["cov_all"], names)
