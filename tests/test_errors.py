@@ -450,23 +450,34 @@ CHILD = textwrap.dedent("""
 """)
 
 
+
+def _start_long_run(path, **popen) -> subprocess.Popen:
+    """A many-point preload run on --sim (CHILD prints "point N" as each is measured)."""
+    return subprocess.Popen([sys.executable, "-c", CHILD, "run", "preload", "--sim", "--quiet",
+                             "--out", str(path), "--set", "preload_step_n=0.1",
+                             "--set", "window_s=0.05", "--set", "settle_s=0.01"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def _points_seen(proc: subprocess.Popen, n: int, timeout_s: float = 180) -> int:
+    """Read ``proc``'s output until ``n`` more points are measured (or it ends, or the
+    timeout); returns how many were."""
+    deadline = time.monotonic() + timeout_s
+    got = 0
+    while got < n and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        got += line.startswith("point")
+    return got
+
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("sig, status, reason", [(signal.SIGINT, 130, "interrupted (Ctrl-C)"),
                                                  (signal.SIGTERM, 143, "terminated (SIGTERM)")])
 def test_ctrl_c_and_sigterm_exit_130_and_143_after_the_safe_state(sig, status, reason, tmp_path):
     path = tmp_path / "sig.h5"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, "run", "preload", "--sim", "--quiet",
-                             "--out", str(path), "--set", "preload_step_n=0.1",
-                             "--set", "window_s=0.05", "--set", "settle_s=0.01"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 180
-    got = 0
-    while got < 2 and time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        got += line.startswith("point")
-    assert got == 2
+    proc = _start_long_run(path)
+    assert _points_seen(proc, 2) == 2
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == status, err
@@ -478,29 +489,15 @@ def test_ctrl_c_and_sigterm_exit_130_and_143_after_the_safe_state(sig, status, r
         assert "safe state problems" not in run.traceback
 
 
-
 @pytest.mark.timeout(240)
 def test_a_run_started_with_ctrl_c_ignored_keeps_running_and_sigterm_still_stops_it(tmp_path):
     """``labrig run ... &`` from a shell without job control starts with SIGINT ignored; the
     run keeps it ignored, as the sweep and Unix programs do, and SIGTERM still ends it after
     the safe state (exit 143)."""
     path = tmp_path / "ign.h5"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, "run", "preload", "--sim", "--quiet",
-                             "--out", str(path), "--set", "preload_step_n=0.1",
-                             "--set", "window_s=0.05", "--set", "settle_s=0.01"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    points = []
+    proc = _start_long_run(path, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     for sent in (signal.SIGINT, signal.SIGTERM):
-        deadline = time.monotonic() + 180
-        got = 0
-        while got < 2 and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            got += line.startswith("point")
-            points.append(line)
-        assert got == 2, (sent, proc.poll())
+        assert _points_seen(proc, 2) == 2, (sent, proc.poll())
         proc.send_signal(sent)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
