@@ -43,6 +43,7 @@ import numpy as np
 import pandas as pd
 
 from labrig.physics import longitudinal, simulate
+from labrig.physics.simulate import single_threaded
 from labrig.physics.kinematics import StackDrive, tip_motion
 from labrig.physics.params import MotorParams
 from labrig.fit.data import DEFAULT_WINDOW_CYCLES
@@ -530,8 +531,9 @@ class VelocityGroups:
         if self._n_workers is None:
             self._n_workers = max(1, len(self.client.ncores()))
         plan = _chunk_plan([r[0] for r in runs], self._n_workers)
-        futures = [[self.client.submit(steady_velocity_halves, [ps[i] for i in pos], drive,
-                                       pre[pos], load[pos], start[pos], **kw, pure=False)
+        futures = [[self.client.submit(single_threaded, steady_velocity_halves,
+                                       [ps[i] for i in pos], drive, pre[pos], load[pos],
+                                       start[pos], **kw, pure=False)
                     for pos in chunks]
                    for (ps, drive, pre, load, start, kw), chunks in zip(runs, plan)]
         done = self.client.gather(futures)

@@ -50,7 +50,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import config as numba_config
+from numba import get_num_threads, njit, prange, set_num_threads
 
 #: re-seed the incremental sine/cosine recurrence from the exact angle every this many steps
 _RESEED = 2048
@@ -432,6 +433,26 @@ def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
         _integrate_parallel(*args, *lanes(n_steps.astype(np.float64), get_num_threads()))
     else:
         _integrate_serial(*args)
+
+
+def set_kernel_threads(threads: int) -> None:
+    """Run this thread's kernels on ``threads`` numba threads (at least 1, at most the process's
+    ``NUMBA_NUM_THREADS``; numba's setting is per calling thread)."""
+    set_num_threads(max(1, min(int(threads), int(numba_config.NUMBA_NUM_THREADS))))
+
+
+def single_threaded(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with this thread's kernels on one numba thread: a Dask task's
+    wrapper, so parallelism comes from the workers side by side and not from each worker's
+    threads as well (a worker's ``NUMBA_NUM_THREADS`` environment arrives after numba is
+    imported by the spawned process's main module, so it cannot be relied on). The thread's
+    setting is restored after the call."""
+    before = get_num_threads()
+    set_kernel_threads(1)
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        set_num_threads(before)
 
 
 def empty_records(batch: int, n_rec: int) -> tuple[np.ndarray, ...]:

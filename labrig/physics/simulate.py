@@ -97,6 +97,7 @@ import numpy as np
 from labrig.physics import _kernel
 from labrig.physics import longitudinal, thrust
 from labrig.physics.kinematics import StackDrive, tip_motion
+from labrig.physics._kernel import set_kernel_threads, single_threaded
 from labrig.physics.params import MotorParams
 
 __all__ = [
@@ -104,7 +105,8 @@ __all__ = [
     "advance", "steady_state", "speed_vs_preload", "thrust_velocity_curve",
     "closed_form_velocity_m_s", "auto_settle_cycles", "impact_substeps", "is_stationary",
     "initial_state_many", "advance_many", "STEP_FACTOR", "remaining_drift_m_s",
-    "ERROR_FLOOR_TIP_SPEED", "OBSERVED_ORDER", "STEP_ERROR_SAFETY",
+    "ERROR_FLOOR_TIP_SPEED", "OBSERVED_ORDER", "STEP_ERROR_SAFETY", "set_kernel_threads",
+    "single_threaded",
 ]
 
 #: minimum / maximum number of settling cycles chosen by :func:`auto_settle_cycles`

@@ -259,10 +259,7 @@ def evaluate_chunk(base_motor: Mapping[str, float], columns: Mapping[str, np.nda
     raises ends the chunk with :class:`VariantFailed` naming it."""
     t0 = time.perf_counter()
     if numba_threads is not None:
-        import numba
-
-        limit = int(getattr(numba.config, "NUMBA_NUM_THREADS", 1))
-        numba.set_num_threads(max(1, min(int(numba_threads), limit)))
+        simulate.set_kernel_threads(numba_threads)
     lengths = {len(np.asarray(c)) for c in columns.values()}
     if len(lengths) > 1:
         raise ValueError(f"evaluate_chunk: input columns differ in length: {sorted(lengths)}")
