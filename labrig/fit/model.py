@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import functools
 import math
+import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
@@ -50,12 +52,12 @@ from labrig.fit.data import DEFAULT_WINDOW_CYCLES
 from labrig.fit.parameters import DERIVED, PARAMETERS, FitParameter, fit_names
 
 if TYPE_CHECKING:
-    from distributed import Client
+    from distributed import Client, Future
 
 __all__ = ["FIT_NAMES", "DERIVED_NAMES", "UNITS", "Parametrisation",
            "amplitude_model_m", "contact_force_amplitude_n", "steady_velocity_m_s",
            "steady_velocity_many", "steady_velocity_halves", "drive_for",
-           "VelocityGroups", "SimSettings", "DEFAULT_WINDOW_CYCLES"]
+           "VelocityGroups", "SimSettings", "DEFAULT_WINDOW_CYCLES", "submit_one_thread"]
 
 FIT_NAMES = fit_names()
 DERIVED_NAMES = tuple(p.name for p in DERIVED)
@@ -360,6 +362,14 @@ def _chunk_plan(batches: list[Sequence[MotorParams]], n_workers: int) -> list[li
     return [_split(m, max(1, round(len(m) / target))) if len(m) else [] for m in batches]
 
 
+def submit_one_thread(client: Client, fn: Callable[..., object], *args: object,
+                      **kwargs: object) -> Future:
+    """``client.submit(fn, *args, **kwargs)`` (impure) run on one numba thread on its worker
+    (:func:`labrig.physics.simulate.single_threaded`), its task key named after ``fn``."""
+    return client.submit(single_threaded, fn, *args, key=f"{fn.__name__}-{uuid.uuid4().hex}",
+                         pure=False, **kwargs)
+
+
 class VelocityGroups:
     """The velocity points split into drive groups (frequency, Vpp, offset, direction and
     measurement window in drive cycles); each group is simulated as one batch per parameter
@@ -531,9 +541,8 @@ class VelocityGroups:
         if self._n_workers is None:
             self._n_workers = max(1, len(self.client.ncores()))
         plan = _chunk_plan([r[0] for r in runs], self._n_workers)
-        futures = [[self.client.submit(single_threaded, steady_velocity_halves,
-                                       [ps[i] for i in pos], drive, pre[pos], load[pos],
-                                       start[pos], **kw, pure=False)
+        futures = [[submit_one_thread(self.client, steady_velocity_halves, [ps[i] for i in pos],
+                                      drive, pre[pos], load[pos], start[pos], **kw)
                     for pos in chunks]
                    for (ps, drive, pre, load, start, kw), chunks in zip(runs, plan)]
         done = self.client.gather(futures)

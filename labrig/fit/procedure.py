@@ -50,7 +50,7 @@ from labrig.fit.result import FitResult, ParameterEstimate
 from labrig.fit.search import global_search, profile_foot_gain
 from labrig.fit.statistics import Statistics, physical_errors, secant_widened, statistics
 from labrig.physics import simulate
-from labrig.fit.verdicts import chi2_low_note, fit_failures, parameter_reasons
+from labrig.fit.verdicts import chi2_low_note, fit_failures, misfit_reason, parameter_reasons
 
 __all__ = ["FitOptions", "fit_data", "MODEL_VERSION", "REPORTED_NAMES", "INTEREST_NAMES"]
 
@@ -281,6 +281,9 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     if st["scaled"]:
         log.info("reduced chi2 %.3f > 1: covariance scaled by it", st["red"])
     free_names = [FIT_NAMES[j] for j in np.flatnonzero(free)]
+    # a chi-squared that rejects the model: its errors are not the estimates' (the misfit is
+    # systematic, and a biased value is as sure as an unbiased one), so nothing is identified
+    rejected = misfit_reason(st["chi2"], st["dof"])
     params: dict[str, ParameterEstimate] = {}
     for i in sorted(range(len(names)), key=lambda i: names[i] in DERIVED_NAMES):
         name = names[i]
@@ -318,6 +321,8 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             reasons.append(f"its error is the one with {widened} free as well ({how}, held "
                            f"at the motor's {values[widened]:.4g} {UNITS[widened]}): the data "
                            "cannot tell them apart")
+        if rejected and not held:
+            reasons.append(rejected)
         if not held and name in FIT_NAMES and unsettled.get(name, 0.0) > SETTLE_SIGMA:
             reasons.append(f"the fit did not settle: a Gauss-Newton step from its end would "
                            f"move it {unsettled[name]:.2g} sigma (the model is rough in the "
@@ -336,7 +341,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             log.warning(msg)
     params = {n: params[n] for n in names}
     fitted_names = [n for n in free_names if n in params]
-    if fitted_names and not any(params[n].identified for n in fitted_names):
+    if fitted_names and not rejected and not any(params[n].identified for n in fitted_names):
         failures.append("no fitted parameter is identified: the data do not constrain the "
                         "model")
         warnings.insert(0, f"fit failed: {failures[-1]}")

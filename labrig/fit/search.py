@@ -60,11 +60,11 @@ from scipy.stats import chi2, qmc
 
 from labrig.fit import progress
 from labrig.fit.data import FitData
-from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, amplitude_model_m
+from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups, amplitude_model_m, \
+    submit_one_thread
 from labrig.fit.problem import amplitude_contact_force_n, amplitude_selection, \
     velocity_selection
 from labrig.fit.verdicts import MAX_LEFT_OUT_FRACTION
-from labrig.physics.simulate import single_threaded
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -308,9 +308,9 @@ def _chunked(client: Client | None, par: Parametrisation, data: FitData, cands: 
         return candidate_costs(par, data, cands, *args, lateral_rounds, velocities, tol)
     n_chunks = max(1, min(len(cands), 4 * len(client.ncores())))
     bounds = np.linspace(0, len(cands), n_chunks + 1).astype(int)
-    futures = [client.submit(single_threaded, candidate_costs, par, data, cands[i:j], *args,
-                             lateral_rounds, None if velocities is None else velocities[i:j],
-                             tol, pure=False)
+    futures = [submit_one_thread(client, candidate_costs, par, data, cands[i:j], *args,
+                                 lateral_rounds, None if velocities is None else velocities[i:j],
+                                 tol)
                for i, j in zip(bounds[:-1], bounds[1:]) if j > i]
     results = client.gather(futures)
     return (np.concatenate([r[0] for r in results]), [u for r in results for u in r[1]],
@@ -390,8 +390,7 @@ def _refine_all(par: Parametrisation, data: FitData, starts: list[np.ndarray], d
             int(opts.search_refine_nfev))
     if client is None:
         return [refine_candidate(par, data, u, *args) for u in starts]
-    futures = [client.submit(single_threaded, refine_candidate, par, data, u, *args, pure=False)
-               for u in starts]
+    futures = [submit_one_thread(client, refine_candidate, par, data, u, *args) for u in starts]
     return list(client.gather(futures))
 
 

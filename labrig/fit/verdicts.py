@@ -7,7 +7,8 @@ max_correlation`` with another fitted parameter, or when the data hold no inform
 (singular direction). A fit *fails* (:func:`fit_failures`) with no degrees of freedom, with
 most points left out, with a chi-squared the noise does not explain (two-sided p-value
 below ``POOR_FIT_P``: reduced chi-squared far above 1 for its degrees of freedom), or when no
-fitted parameter is identified; a reduced chi-squared far *below* 1 is a warning
+fitted parameter is identified; a fit that fails by its chi-squared identifies no parameter
+(:func:`misfit_reason`). A reduced chi-squared far *below* 1 is a warning
 (:func:`chi2_low_note`: the stated errors are too large), not a failure.
 """
 
@@ -20,8 +21,8 @@ from scipy.stats import chi2 as chi2_dist
 
 from labrig.fit.parameters import FitParameter
 
-__all__ = ["parameter_reasons", "fit_failures", "chi2_low_note", "POOR_FIT_P",
-           "MAX_LEFT_OUT_FRACTION"]
+__all__ = ["parameter_reasons", "fit_failures", "chi2_low_note", "misfit_reason",
+           "POOR_FIT_P", "MAX_LEFT_OUT_FRACTION"]
 
 #: two-sided p-value of chi-squared below which the fit fails
 POOR_FIT_P = 1e-3
@@ -60,6 +61,17 @@ def chi2_low_note(chi2: float, dof: int) -> str:
     return (f"reduced chi2 = {chi2 / dof:.3g} for {dof} degrees of freedom is far below 1 "
             f"(two-sided p = {2 * p_lo:.2g}): the stated measurement errors are larger than "
             "the scatter about the model, so the uncertainties are overstated (conservative)")
+
+
+def misfit_reason(chi2: float, dof: int) -> str:
+    """Why no parameter is identified when chi-squared rejects the model (two-sided p below
+    ``POOR_FIT_P``, far *above* its degrees of freedom); empty otherwise. The covariance scaled
+    by the reduced chi-squared still assumes the model is right: a systematic misfit biases the
+    values by more than any error it gives (docs/fitting.md, what the errors mean)."""
+    if dof <= 0 or not math.isfinite(chi2) or chi2_dist.sf(chi2, dof) >= POOR_FIT_P / 2:
+        return ""
+    return (f"the model does not describe the data (reduced chi2 {chi2 / dof:.3g}): its error "
+            "does not cover the misfit")
 
 
 def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,

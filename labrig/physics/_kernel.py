@@ -438,7 +438,8 @@ def integrate(theta0, omega, dt, n_steps, n_sub, hold, params, preload, load,
 def set_kernel_threads(threads: int) -> None:
     """Run this thread's kernels on ``threads`` numba threads (at least 1, at most the process's
     ``NUMBA_NUM_THREADS``; numba's setting is per calling thread)."""
-    set_num_threads(max(1, min(int(threads), int(numba_config.NUMBA_NUM_THREADS))))
+    limit = int(getattr(numba_config, "NUMBA_NUM_THREADS", 1))
+    set_num_threads(max(1, min(int(threads), limit)))
 
 
 def single_threaded(fn, *args, **kwargs):
