@@ -12,7 +12,7 @@ import pytest
 from labrig import store
 from labrig.cli import main
 from labrig.fit import FitFailedError, FitOptions, FitResult, fit_archive, write_fit_result
-from labrig.fit.verdicts import chi2_low_note, fit_failures
+from labrig.fit.verdicts import POOR_FIT_P, chi2_low_note, fit_failures, misfit_reason
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics import longitudinal
 from labrig.physics.kinematics import StackDrive
@@ -88,6 +88,10 @@ def test_poor_fit_exits_non_zero_and_allow_poor_keeps_it(amp_archive, capsys):
     with pytest.raises(FitFailedError, match="reduced chi2 .* far above 1") as info:
         fit_archive(amp_archive, runs=["run-0001"], motor="table1", write=True)
     assert info.value.result.failed and info.value.result.reduced_chi2 > 10
+    # a chi-squared that rejects the model identifies nothing, whatever the errors say
+    fitted = [p for p in info.value.result.parameters.values() if p.role == "fitted"]
+    assert fitted and not any(p.identified for p in fitted)
+    assert all("the model does not describe the data" in p.verdict for p in fitted)
     with store.open(amp_archive) as a:
         n_before = len(a.fits())
     args = ["fit", str(amp_archive), "--runs", "run-0001", "--motor", "table1"]
@@ -103,6 +107,19 @@ def test_poor_fit_exits_non_zero_and_allow_poor_keeps_it(amp_archive, capsys):
         stored = {f["name"]: f for f in a.fits()}
     assert stored["poor"]["result"]["failures"]
     assert any(w.startswith("fit failed") for w in stored["poor"]["result"]["warnings"])
+
+
+def test_misfit_reason_at_the_two_sided_threshold():
+    """No parameter is identified exactly where the chi-squared failure starts: above the
+    chi-squared distribution's upper 0.05 % point for the degrees of freedom, not below it."""
+    from scipy.stats import chi2
+
+    edge = chi2.isf(POOR_FIT_P / 2, 60)  # 60 dof: about 107.6
+    assert misfit_reason(edge * 0.99, 60) == ""
+    assert "the model does not describe the data" in misfit_reason(edge * 1.01, 60)
+    assert fit_failures(edge * 1.01, 60, 64, 4, 66, 2) and not fit_failures(edge * 0.99, 60,
+                                                                             64, 4, 66, 2)
+    assert misfit_reason(10.0, 60) == "" and misfit_reason(5.0, 0) == ""  # low chi2, no dof
 
 
 def test_fit_failures_reasons():
