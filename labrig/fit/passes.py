@@ -48,9 +48,13 @@ SETTLE_STEPS = 3
 def gauss_newton_step(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The Gauss-Newton step ``-J^+ r`` and the standard errors ``sqrt(diag (J^T J)^+)`` of
     the coordinates (``jac``: d residual / d coordinate, one column per free coordinate)."""
-    step = -np.linalg.lstsq(jac, r, rcond=None)[0]
-    sigma = np.sqrt(np.clip(np.diag(np.linalg.pinv(jac.T @ jac)), 0, None))
-    return step, sigma
+    return -np.linalg.lstsq(jac, r, rcond=None)[0], standard_errors(jac)
+
+
+def standard_errors(jac: np.ndarray) -> np.ndarray:
+    """``sqrt(diag (J^T J)^+)``: the coordinates' standard errors of a whitened residual's
+    Jacobian ``jac`` (one column per free coordinate)."""
+    return np.sqrt(np.clip(np.diag(np.linalg.pinv(jac.T @ jac)), 0, None))
 
 
 def _in_sigma(step: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -153,14 +157,10 @@ def run_passes(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
                             loss="soft_l1" if robust else "linear", f_scale=3.0)
         u_new = problem.split(res.x)
         try:
-            jac = np.asarray(res.jac)  # problem.jacobian returns a dense array
-            cov = np.linalg.pinv(jac.T @ jac)
-            sigma = np.sqrt(np.clip(np.diag(cov), 0, None))
+            sigma = standard_errors(np.asarray(res.jac))  # problem.jacobian's dense array
         except np.linalg.LinAlgError:
             sigma = np.full(idx.size, np.inf)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            moved = np.abs(u_new[idx] - u[idx]) / np.where(sigma > 0, sigma, np.inf)
-        max_move = float(np.nanmax(moved)) if moved.size else 0.0
+        max_move = float(_in_sigma(u_new[idx] - u[idx], sigma).max(initial=0.0))
         converged = max_move < 0.2
         u = u_new
         r = problem.residual(res.x)
