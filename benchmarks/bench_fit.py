@@ -14,7 +14,7 @@ more about the other users than about the fit):
     (``--rounds N``: N such pairs), with the load average; goal: 2 workers at least 1.6x
     faster than 1. Beside it a load-free model of the same (each task run here and timed,
     scheduled onto 1 or 2 workers; ``--no-model`` leaves it out). ``--dask-only``: this part
-    alone;
+    alone; ``--fit-only``: the fits above alone;
   * the recovery rate over the six truths of tests/test_fit.py (k3 and mu identified within
     2 sigma and 10 %), each fitted from the nominal motor;
   * the cost of one model evaluation of the velocity points: the batched time-domain run the
@@ -264,6 +264,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="only the fit with a Dask client on 1 and 2 local workers")
     ap.add_argument("--rounds", type=int, default=1,
                     help="pairs of (1 worker, 2 workers) fits in the Dask part")
+    ap.add_argument("--fit-only", action="store_true",
+                    help="only the typical campaign's fits (baseline and full ladder), without "
+                         "the Dask part, the recovery rate and the model costs")
     ap.add_argument("--no-model", action="store_true",
                     help="without the Dask part's load-free model (two more fits here)")
     args = ap.parse_args(argv or [])
@@ -316,7 +319,9 @@ def main(argv: list[str] | None = None) -> None:
               f"goal (CPU; wall under load is CPU x the machine's load); terms kept "
               f"{info['terms_kept'] or 'none'}; {search['candidates']} scan candidates + "
               f"{search['starts']} starts; {info['simulator_runs']} simulator runs, "
-              f"{info['simulated_trajectories']} trajectories")
+              f"{info['simulated_trajectories']} trajectories; {_load()} at the end")
+        if args.fit_only:
+            return
         dask_speedup(data, args.rounds)
         if not args.no_model:
             dask_model(data)

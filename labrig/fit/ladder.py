@@ -91,11 +91,6 @@ def bic(chi2: float, n_data: int, n_free: int) -> float:
     return chi2 + n_free * math.log(max(n_data, 1))
 
 
-def _chi2(problem: Problem, x: np.ndarray) -> float:
-    r = problem.residual(x)
-    return float(r @ r)
-
-
 def _screen(par: Parametrisation, problem: Problem, x: np.ndarray, terms: list[int],
             jac_free: np.ndarray | None = None, held: tuple[int, ...] | list[int] = ()
             ) -> tuple[dict[int, float], np.ndarray | None, np.ndarray | None]:
@@ -167,7 +162,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
     returns, per term left out, :func:`held_term_covariances` at the kept model's optimum (from
     the last screen, which was made there)."""
     x, problem = fitted[0], fitted[1]
-    chi2 = _chi2(problem, x)
+    chi2 = problem.chi2(x)
     n = problem.n_amp + problem.n_vel
     k = int(free.sum())
     dof = n - k
@@ -188,7 +183,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
     while remaining:
         predicted, jf, jt = _screen(par, problem, x, remaining, jac_free, held_rows)
         jac_free = None  # valid at the base optimum only
-        last = (list(remaining) + held_rows, jf, jt, _chi2(problem, x))
+        last = (list(remaining) + held_rows, jf, jt, problem.chi2(x))
         best = max(remaining, key=lambda j: predicted.get(j, 0.0))
         gain = predicted.get(best, 0.0)
         threshold = math.log(max(n, 1)) + opts.ladder_min_delta_bic
@@ -206,7 +201,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
         trial[best] = True
         u2, x2, prob2, ar2, vr2 = run_passes(par, data, groups, u, trial, step_opts, spc,
                                              passes, robust_first=False)
-        chi2_2 = _chi2(prob2, x2)
+        chi2_2 = prob2.chi2(x2)
         n2 = prob2.n_amp + prob2.n_vel
         b2 = bic(chi2_2, n2, k + 1)
         delta = b2 - current
@@ -229,7 +224,7 @@ def run_ladder(par: Parametrisation, data: FitData, groups: VelocityGroups, u: n
         last = None
     if last is None and held_rows:  # every term kept: the held rows' columns at the optimum
         _, jf, jt = _screen(par, problem, x, [], None, held_rows)
-        last = (held_rows, jf, jt, _chi2(problem, x))
+        last = (held_rows, jf, jt, problem.chi2(x))
     held = {}
     if last is not None and last[1] is not None and last[2] is not None:
         held = held_term_covariances(par, free, last[0], last[1], last[2], last[3])

@@ -205,6 +205,11 @@ class Problem:
             log.debug("u = %s  chi2 %.4g", np.array2string(self.split(x), precision=4), r @ r)
         return r
 
+    def chi2(self, x) -> float:
+        """Chi-squared at the free values ``x``."""
+        r = self.residual(x)
+        return float(r @ r)
+
     def chi2_parts(self, x) -> dict[str, float]:
         r = self.residual(x)
         a = self.n_amp

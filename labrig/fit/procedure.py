@@ -63,6 +63,9 @@ INTEREST_NAMES = tuple(p.name for p in PARAMETERS if p.role == "interest")
 #: relative tolerance of the simulator's error estimate of each velocity at the optimum (the
 #: residual table's ``model_error_m_s``; docs/physics-numerics.md)
 MODEL_ERROR_TOLERANCE = 0.01
+#: the local passes go on from the settle step's end when it lowered chi-squared below this
+#: fraction of the passes' end and would still move a parameter over ``SETTLE_SIGMA``
+RESUME_CHI2_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -248,8 +251,19 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
             st = statistics(par, problem, x, free, considered=(~is_term & ~is_held) | free)
     # the kept model's end settled and its errors checked (the ladder starts from the passes'
     # own end: a settled base would change the terms its greedy steps try)
-    x, st, unsettled = _settled(par, problem, x, free, st, (~is_term & ~is_held) | free,
-                                u_start)
+    considered = (~is_term & ~is_held) | free
+    chi_end = problem.chi2(x)
+    x, st, unsettled = _settled(par, problem, x, free, st, considered, u_start)
+    if max(unsettled.values(), default=0.0) > SETTLE_SIGMA and \
+            problem.chi2(x) < RESUME_CHI2_FRACTION * chi_end:
+        # the settle step left the passes' end far behind, still moving: they stopped (out of
+        # passes, or their selection cycling) away from an optimum; they go on from there
+        log.info("fit: the settle step lowered chi2 %.4g -> %.4g and would move on; local "
+                 "passes again from there", chi_end, problem.chi2(x))
+        u, x, problem, amp_reasons, vel_reasons = run_passes(
+            par, data, groups, problem.split(x), free, opts, spc, passes, robust_first=False)
+        st = statistics(par, problem, x, free, considered=considered)
+        x, st, unsettled = _settled(par, problem, x, free, st, considered, u_start)
     u = problem.split(x)
     names = list(reported_names(table))
     sig_c, corr_c, covp_c = physical_errors(par, u, st["cov_cond"], names)
