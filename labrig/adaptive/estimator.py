@@ -70,6 +70,11 @@ JACOBIAN_STEP_FACTOR = 1.0
 HOLD_NUISANCES_BELOW = 3
 #: Levenberg-Marquardt trials per fit at most
 MAX_STEPS = 12
+#: a trial whose cost, with the Jacobian of the current coarse node standing in for its own
+#: (its value and force slopes simulated at its node), exceeds this many times the current
+#: cost is rejected before its own coarse node is simulated (the Jacobian moves the model
+#: over at most half a lattice spacing)
+TRIAL_SCREEN = 1.25
 #: relative model error of a velocity point, shared by the points at one setting: the loop's
 #: model averages the window's displacement from rest after ``settle_s``, the bench fits the
 #: encoder's line over it (on the embedded simulated bench they differ by 0.2-0.8 % in full
@@ -373,12 +378,14 @@ class LoopModel:
                         frequency_hz=arr[:, 3], vpp_v=arr[:, 4], offset_v=arr[:, 5],
                         window_cycles=arr[:, 6].astype(int))
 
-    def table(self, node: tuple[int, ...], settings: Settings) -> np.ndarray:
+    def table(self, node: tuple[int, ...], settings: Settings,
+              jacobian_from: tuple[int, ...] | None = None) -> np.ndarray:
         """The linearisation at ``node`` of each setting, rows ``[v, dv/dx (one per
         coordinate), dv/dF0, d2v/dF0^2, dv/dF_L, u]`` (m/s and per unit ln, N, N^2): ``v``,
         the force slopes and ``u`` at the node, ``dv/dx`` at its coarse node
         (:data:`JACOBIAN_LATTICE`); what was not simulated before in one batched run per
-        drive."""
+        drive. ``jacobian_from``: a node whose coarse node's ``dv/dx`` stands in where the
+        node's own coarse node was not simulated yet (a trial's, :meth:`_lm_pass`)."""
         keys = settings.keys()
         x = np.asarray(node, float) * LATTICE
         fine = ("value", node)
@@ -397,6 +404,8 @@ class LoopModel:
             for k, r in zip(s.keys(), rows):
                 self._rows[(fine, k)] = r
         coarse = ("jacobian", self.coarse_node(node))
+        if jacobian_from is not None and self._missing(coarse, keys) is not None:
+            coarse = ("jacobian", self.coarse_node(jacobian_from))
         self._coarse_rows(coarse, keys)
         t = np.zeros((len(keys), _ROW))
         for i, k in enumerate(keys):
@@ -506,16 +515,17 @@ class LoopModel:
         return w, np.where(keep, r, 0.0), np.where(keep[:, None], jac, 0.0) * free
 
     # the fit ----------------------------------------------------------------------------------
-    def _linear(self, obs: Observations, x, free: np.ndarray, keep: np.ndarray | None = None
+    def _linear(self, obs: Observations, x, free: np.ndarray, keep: np.ndarray | None = None,
+                jacobian_from: tuple[int, ...] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """The data's linearisation at the node of ``x``: ``(w, r, J, cost)`` with ``r`` the
         residuals (m/s) at ``x`` itself, ``w`` their weights (1/(m/s)^2), ``J`` per unit ln and
         ``cost`` chi-squared plus the prior's; ``free``: 1 for a free coordinate, 0 for one
         held (its column of ``J`` is 0); ``keep``: the amplitude points fitted (None:
-        those in full contact at ``x``)."""
+        those in full contact at ``x``); ``jacobian_from``: as :meth:`table`'s."""
         x = np.asarray(x, float)
         node = self.node(x)
-        t = self.table(node, obs.settings)
+        t = self.table(node, obs.settings, jacobian_from)
         xn = np.asarray(node, float) * LATTICE
         df, dl = obs.preload_offset_n, obs.load_offset_n
         slope = t[:, _DF] + t[:, _D2F] * df
@@ -548,11 +558,9 @@ class LoopModel:
         grid = [np.zeros(len(NAMES))] + [self.x_of({"k3_n_per_m": a, "mu": b})
                                          for a in k3s for b in mus]
         s = obs.settings
-        pre = s.preload_n + obs.preload_offset_n
-        load = s.load_n + obs.load_offset_n
         cost = np.array([float(x @ x) / PRIOR_SIGMA ** 2 for x in grid])
         if len(s):
-            outs = self.velocities(s, [(self.motor(x), pre, load) for x in grid])
+            outs = self._scan_velocities(obs, grid, (n_k3, n_mu))
             sig = np.maximum(obs.sigma_m_s, VELOCITY_SIGMA_FLOOR_M_S)
             # a 5 % floor of the measured speeds, so the cost falls smoothly towards the answer
             tol = np.hypot(sig, 0.05 * np.sqrt(np.mean(obs.velocity_m_s ** 2)))
@@ -566,6 +574,31 @@ class LoopModel:
                 (amp.amplitude_m - self.amplitude_m(x, amp)) / tol_a) ** 2, 1.0)))
                 for x in grid]
         return np.array(grid[int(np.argmin(cost))])
+
+    def _scan_velocities(self, obs: Observations, grid: list[np.ndarray], shape: tuple
+                         ) -> list[np.ndarray]:
+        """Model velocities (m/s) of each point at each motor of the scan's ``grid``, at the
+        point's measured forces: a point scanned before (by any model of this configuration
+        in the process, :func:`_scan_cache`) is not simulated again."""
+        s = obs.settings
+        pre = s.preload_n + obs.preload_offset_n
+        load = s.load_n + obs.load_offset_n
+        keys = [(k, round(float(a), 9), round(float(b), 9))
+                for k, a, b in zip(s.keys(), pre, load)]
+        cache = _scan_cache((self.nominal, self.steps_per_cycle, self.settle_cycles,
+                             self.step_factor, shape))
+        first: dict[tuple, int] = {}
+        for i, k in enumerate(keys):
+            if k not in cache:
+                first.setdefault(k, i)
+        if first:
+            idx = np.array(sorted(first.values()), dtype=int)
+            sub = Settings(*(getattr(s, f.name)[idx] for f in dataclasses.fields(Settings)))
+            runs = self.velocities(sub, [(self.motor(x), pre[idx], load[idx]) for x in grid])
+            for j, i in enumerate(idx):
+                cache[keys[i]] = np.array([v[j] for v in runs])
+        table = np.array([cache[k] for k in keys])
+        return [table[:, g] for g in range(len(grid))]
 
     def _levenberg_marquardt(self, obs: Observations, x, free: np.ndarray
                              ) -> tuple[np.ndarray, ...]:
@@ -589,7 +622,14 @@ class LoopModel:
             grad = jac.T @ (w * r) - prior @ x * free
             step = np.linalg.solve(info + lam * np.diag(np.diag(info)), grad)
             x_new = np.clip(x + np.clip(step, -1.0, 1.0), self.lo, self.hi)
-            trial = self._linear(obs, x_new, free, keep)
+            # screened with the Jacobian of the coarse node simulated already: a trial clearly
+            # worse is rejected without simulating its own coarse node
+            own = ("jacobian", self.coarse_node(self.node(x_new)))
+            screen = self._missing(own, obs.settings.keys()) is not None
+            trial = self._linear(obs, x_new, free, keep,
+                                 jacobian_from=self.node(x) if screen else None)
+            if screen and trial[3] <= TRIAL_SCREEN * cost:
+                trial = self._linear(obs, x_new, free, keep)
             if trial[3] <= cost:
                 moved = float(np.max(np.abs(x_new - x)))
                 x, (w, r, jac, cost) = x_new, trial
@@ -633,6 +673,27 @@ class LoopModel:
             cov = cov * red
         return Estimate(x=x, values=self.values(x), covariance=cov,
                         information=np.linalg.inv(cov), chi2=chi2, n=n)
+
+
+#: scan velocities per model configuration (nominal motor, steps per cycle, settling, step
+#: factor, grid shape): point key -> velocity (m/s) at each grid motor; the last few kept
+_SCAN_CACHES: dict[tuple, dict[tuple, np.ndarray]] = {}
+_SCAN_CACHES_KEPT = 4
+
+
+def _scan_cache(config: tuple) -> dict[tuple, np.ndarray]:
+    """The scan's velocities of a model configuration, shared by the runs of a process (a
+    campaign's later run scans the earlier runs' points again); each trajectory of a batch
+    is independent of the others (:func:`labrig.physics.simulate.advance_many`), and a
+    point's window is decided by its nominal motor's run, so a cached value is the one a new
+    batch would give."""
+    cache = _SCAN_CACHES.pop(config, None)
+    if cache is None:
+        cache = {}
+        while len(_SCAN_CACHES) >= _SCAN_CACHES_KEPT:
+            _SCAN_CACHES.pop(next(iter(_SCAN_CACHES)))
+    _SCAN_CACHES[config] = cache
+    return cache
 
 
 def repeats(settings: Settings, among: Settings | None = None) -> np.ndarray:
