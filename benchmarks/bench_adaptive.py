@@ -25,8 +25,10 @@ CPU time of each decision (the loop's fit, the reachability and the criterion;
 ``time.process_time``, every thread). Goals: 2x fewer points and 2x less bench time than the
 grids at the same recovery (|dev| <= 2 sigma); under 1 s per decision.
 
-Usage: ``python benchmarks/bench_adaptive.py [--quick] [--target k3=3%,mu=3%]``
-(``--quick``: 2 truths, one from the box and ``bench``).
+Usage: ``python benchmarks/bench_adaptive.py [--quick] [--truth NAME]... [--adaptive-only]
+[--target k3=3%,mu=3%]`` (``--quick``: 2 truths, one from the box and ``bench``; ``--truth``:
+only the named truths of :data:`TRUTHS`, e.g. ``--truth bench``; ``--adaptive-only``: no
+fixed grids, for the decision times).
 """
 
 from __future__ import annotations
@@ -71,12 +73,13 @@ def timed(name: str):
 
     class Timed(base):  # type: ignore[misc, valid-type]
         def next_point(self, index, done):
-            t = time.process_time()
+            t, w = time.process_time(), time.perf_counter()
             try:
                 return super().next_point(index, done)
             finally:
                 if index >= self._opts().coarse_points:
                     self.__dict__.setdefault("_times", []).append(time.process_time() - t)
+                    self.__dict__.setdefault("_walls", []).append(time.perf_counter() - w)
 
     return Timed
 
@@ -147,10 +150,11 @@ def fixed_grids(bench: Path, out: Path, goals: dict[str, float]) -> tuple:
 def adaptive(bench: Path, out: Path, target: str):
     """The adaptive runs of :data:`RUNS` in one archive, each fitting the earlier ones' points
     with its own, until one ends with the targets reached: (the last run's result, points and
-    modelled bench s of all, decision CPU times per protocol, stop reasons)."""
+    modelled bench s of all, decision CPU and wall times per protocol, stop reasons)."""
     values = {"adaptive": True, "adaptive_target": target, "adaptive_motor": "paper"}
     results, n, t = [], 0, 0.0
     times: dict[str, list[float]] = {}
+    walls: dict[str, list[float]] = {}
     with store.locked(out) as archive, connect(bench, sim=True) as b:
         engine = AdaptiveRunEngine(b, archive, progress=False)
         for name in RUNS:
@@ -158,6 +162,7 @@ def adaptive(bench: Path, out: Path, target: str):
             proto = timed(name)(values=proto.values)
             results.append(engine.run(proto))
             times[name] = proto.__dict__.get("_times", [])
+            walls[name] = proto.__dict__.get("_walls", [])
             if str(results[-1].summary.get("adaptive_stop", "")).startswith("targets reached"):
                 break
     with store.open(out, "r") as a:
@@ -166,7 +171,7 @@ def adaptive(bench: Path, out: Path, target: str):
             t += float(r.points["bench_time_model_s"].iloc[-1])
     stops = [f"{name}: {r.summary.get('adaptive_stop', '')} ({r.n_points} points)"
              for name, r in zip(RUNS, results)]
-    return results[-1], n, t, times, stops
+    return results[-1], n, t, times, walls, stops
 
 
 def _dev(value: float, sigma: float, truth: float) -> float:
@@ -184,9 +189,16 @@ def _row(name, design, n, t, reached, values, sigmas, truth, note=""):
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
     quick = "--quick" in argv
+    grids = "--adaptive-only" not in argv
     target = argv[argv.index("--target") + 1] if "--target" in argv else "k3=3%,mu=3%"
     goals = parse_targets(target)
     truths = [TRUTHS[0], TRUTHS[-1]] if quick else TRUTHS
+    named = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--truth"]
+    if named:
+        unknown = sorted(set(named) - {n for n, _ in TRUTHS})
+        if unknown:
+            raise SystemExit(f"--truth {unknown}: truths are {[n for n, _ in TRUTHS]}")
+        truths = [t for t in TRUTHS if t[0] in named]
     print(f"adaptive {' + '.join(RUNS)} vs their fixed grids, targets {target} (relative 1 "
           "sigma), "
           f"{len(truths)} truths{' (--quick)' if quick else ''}; bench time from the model; "
@@ -195,16 +207,19 @@ def main(argv: list[str] | None = None) -> None:
           f"{'k3':>10} {'s(k3)%':>7} {'dev':>6} {'mu':>7} {'s(mu)%':>7} {'dev':>6}")
     ratios_n, ratios_t = [], []
     decisions: dict[str, list[float]] = {}
+    decision_walls: list[float] = []
     recovered = {"adaptive": [], "fixed": []}
     for name, body in truths:
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(tmp)
             bench = bench_file(folder, body)
             truth = load_motor(folder / "truth.toml")
-            res, n_a, t_a, times, stops = adaptive(bench, folder / "adaptive.h5", target)
-            n_g, t_g, est, reached = fixed_grids(bench, folder / "grid.h5", goals)
+            res, n_a, t_a, times, walls, stops = adaptive(bench, folder / "adaptive.h5",
+                                                          target)
+            grid = fixed_grids(bench, folder / "grid.h5", goals) if grids else None
         for k, v in times.items():
             decisions.setdefault(k, []).extend(v)
+        decision_walls.extend(x for v in walls.values() for x in v)
         every = [x for v in times.values() for x in v]
         s = res.summary
         ok = str(s.get("adaptive_stop", "")).startswith("targets reached")
@@ -213,15 +228,17 @@ def main(argv: list[str] | None = None) -> None:
         dec = (f"decision CPU s mean {np.mean(every):.2f} max {np.max(every):.2f}"
                if every else "")
         _row(name, "adaptive", n_a, t_a, str(ok), vals, sigs, truth, dec)
-        sig_g = {q: est.sigma_rel[q] * est.values[q] for q in ("k3_n_per_m", "mu")}
-        _row("", "fixed", n_g, t_g, str(bool(reached)), est.values, sig_g, truth,
-             "" if reached else f"(all {n_g} points)")
+        if grid is not None:
+            n_g, t_g, est, reached = grid
+            sig_g = {q: est.sigma_rel[q] * est.values[q] for q in ("k3_n_per_m", "mu")}
+            _row("", "fixed", n_g, t_g, str(bool(reached)), est.values, sig_g, truth,
+                 "" if reached else f"(all {n_g} points)")
         for line in stops:
             print(f"{'':<17} stop {line}")
         if res.status != "complete" or res.error:
             print(f"{'':<17} [{res.status}: {(res.error.strip().splitlines() or [''])[-1]}]")
         sys.stdout.flush()
-        if ok and reached:
+        if grid is not None and ok and grid[3]:
             ratios_n.append(n_g / n_a)
             ratios_t.append(t_g / t_a)
             for design, v, sg in (("adaptive", vals, sigs), ("fixed", est.values, sig_g)):
@@ -233,13 +250,14 @@ def main(argv: list[str] | None = None) -> None:
               f"x{np.median(ratios_t):.2f} (median; goal >= 2); k3 and mu within 2 sigma: "
               f"adaptive {sum(recovered['adaptive'])} of {len(ratios_n)}, fixed "
               f"{sum(recovered['fixed'])} of {len(ratios_n)}")
-    else:
+    elif grids:
         print("no truth where both designs reached the targets")
     every = [x for v in decisions.values() for x in v]
     if every:
         print(f"decision CPU time per point over all runs: mean {np.mean(every):.2f} s, "
               f"median {np.median(every):.2f} s, max {np.max(every):.2f} s "
-              f"({len(every)} decisions; goal < 1 s)")
+              f"({len(every)} decisions; goal < 1 s); wall time mean "
+              f"{np.mean(decision_walls):.2f} s, max {np.max(decision_walls):.2f} s")
         for k, v in decisions.items():
             if v:
                 print(f"  {k}: mean {np.mean(v):.2f} s, median {np.median(v):.2f} s, max "

@@ -384,8 +384,8 @@ class LoopModel:
         coordinate), dv/dF0, d2v/dF0^2, dv/dF_L, u]`` (m/s and per unit ln, N, N^2): ``v``,
         the force slopes and ``u`` at the node, ``dv/dx`` at its coarse node
         (:data:`JACOBIAN_LATTICE`); what was not simulated before in one batched run per
-        drive. ``jacobian_from``: a node whose coarse node's ``dv/dx`` stands in where the
-        node's own coarse node was not simulated yet (a trial's, :meth:`_lm_pass`)."""
+        drive. ``jacobian_from``: a node whose coarse node's ``dv/dx`` stands in for the
+        node's own (a trial's screen, :meth:`_lm_pass`)."""
         keys = settings.keys()
         x = np.asarray(node, float) * LATTICE
         fine = ("value", node)
@@ -403,9 +403,8 @@ class LoopModel:
             rows[:, 4] = out[-1]
             for k, r in zip(s.keys(), rows):
                 self._rows[(fine, k)] = r
-        coarse = ("jacobian", self.coarse_node(node))
-        if jacobian_from is not None and self._missing(coarse, keys) is not None:
-            coarse = ("jacobian", self.coarse_node(jacobian_from))
+        coarse = ("jacobian", self.coarse_node(node if jacobian_from is None
+                                               else jacobian_from))
         self._coarse_rows(coarse, keys)
         t = np.zeros((len(keys), _ROW))
         for i, k in enumerate(keys):
@@ -622,13 +621,11 @@ class LoopModel:
             grad = jac.T @ (w * r) - prior @ x * free
             step = np.linalg.solve(info + lam * np.diag(np.diag(info)), grad)
             x_new = np.clip(x + np.clip(step, -1.0, 1.0), self.lo, self.hi)
-            # screened with the Jacobian of the coarse node simulated already: a trial clearly
-            # worse is rejected without simulating its own coarse node
-            own = ("jacobian", self.coarse_node(self.node(x_new)))
-            screen = self._missing(own, obs.settings.keys()) is not None
-            trial = self._linear(obs, x_new, free, keep,
-                                 jacobian_from=self.node(x) if screen else None)
-            if screen and trial[3] <= TRIAL_SCREEN * cost:
+            # screened with the current coarse node's Jacobian (whatever was simulated
+            # before, so the path does not depend on the cache): a trial clearly worse is
+            # rejected without simulating its own coarse node
+            trial = self._linear(obs, x_new, free, keep, jacobian_from=self.node(x))
+            if trial[3] <= TRIAL_SCREEN * cost:
                 trial = self._linear(obs, x_new, free, keep)
             if trial[3] <= cost:
                 moved = float(np.max(np.abs(x_new - x)))

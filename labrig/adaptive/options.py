@@ -44,8 +44,11 @@ def parse_targets(text: str) -> dict[str, float]:
             raise ValueError(f"--target {item!r}: {value!r} is not a number; expected "
                              f"{allowed}") from None
         if not (math.isfinite(rel) and 0 < rel < 1):
+            hint = (f"; {value} is a fraction ({100 * rel:g} %): for {value} % write "
+                    f"{name.strip()}={value}%" if math.isfinite(rel) and rel >= 1
+                    and not value.endswith("%") else "")
             raise ValueError(f"--target {item!r}: the relative 1-sigma goal must be in (0, 1) "
-                             "(0 %-100 %)")
+                             f"(0 %-100 %){hint}")
         out[key] = rel
     if not out:
         raise ValueError(f"--target {text!r}: expected {allowed}")

@@ -74,7 +74,7 @@ def write_adaptive_figures(archive_path: str | os.PathLike[str],
                            out_dir: str | os.PathLike[str]) -> list[Path]:
     """One figure per adaptive run of the archive in ``out_dir`` (``<run>-adaptive.png``);
     when ``out_dir/index.html`` exists (the report), a section "Adaptive runs" before its end
-    links each figure with the run's points in the order chosen."""
+    links each figure with the run's points in the order chosen and why it stopped."""
     from labrig import store
     from labrig.adaptive.protocols import adaptive_spec, is_adaptive
     from labrig.runner.protocol import protocol_class
@@ -82,10 +82,10 @@ def write_adaptive_figures(archive_path: str | os.PathLike[str],
     out = []
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     with store.open(archive_path, "r") as archive:
-        runs = [(r.name, r.protocol, r.points) for r in archive.runs
-                if is_adaptive(r.parameters) and len(r.points)]
+        runs = [(r.name, r.protocol, r.points, str(dict(r.summary).get("adaptive_stop", "")))
+                for r in archive.runs if is_adaptive(r.parameters) and len(r.points)]
     parts = []
-    for name, protocol, points in runs:
+    for name, protocol, points, stop in runs:
         figure = draw_sigma_figure(points, Path(out_dir) / f"{name}-adaptive.png",
                                    f"{name} {protocol} (adaptive)")
         out.append(figure)
@@ -95,7 +95,8 @@ def write_adaptive_figures(archive_path: str | os.PathLike[str],
                      f'<p><a href="{figure.name}"><img src="{figure.name}" width="720" '
                      f'alt="sigma against points and bench time, {html.escape(name)}"></a></p>'
                      f"\n<p>Points in the order chosen (σ before each point; bench time after "
-                     f"it, clock and model):</p>\n<pre>{html.escape(table)}</pre>")
+                     f"it, clock and model):</p>\n<pre>{html.escape(table)}</pre>"
+                     + (f"\n<p>Stopped: {html.escape(stop)}</p>" if stop else ""))
     index = Path(out_dir) / "index.html"
     if parts and index.exists():
         page = index.read_text(encoding="utf-8")

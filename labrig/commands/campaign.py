@@ -63,6 +63,9 @@ def campaign_command(args: argparse.Namespace) -> int:
         extra = ", ".join(f"{k} = {v:.4g}" for k, v in run.summary.items()
                           if isinstance(v, float))
         print(f"  {run.run}  {run.status:<9} {run.n_points:>3} points  {extra}")
+        for key in ("adaptive_stop", "adaptive_prior_runs"):  # an adaptive run's end
+            if run.summary.get(key):
+                print(f"      {key} = {run.summary[key]}")
     if result.fit is not None:
         print()
         print(result.fit.format_table())
