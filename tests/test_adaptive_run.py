@@ -235,3 +235,23 @@ def test_the_report_links_the_sigma_figure_and_the_sequence(uninterrupted, bench
     rows = page.split("<pre>")[1].split("</pre>")[0].splitlines()[1:]
     assert len(rows) == len(points) and rows[0].split()[:2] == ["1", "1"]
     assert "coarse" in rows[0]
+
+
+@pytest.mark.parametrize("protocol, first_s", [("amplitude_frequency", 3.28),
+                                               ("mechanical", 21.25)])
+def test_a_budget_below_the_first_point_ends_the_run_with_no_point_and_says_so(
+        protocol, first_s, tmp_path, capsys):
+    # the first point's modelled cost: amplitude at 500 Hz max(100 cycles, 0.15 s) + 40
+    # cycles + 1 s overhead + 2 s frequency change; mechanical 0.05 s settle + 0.2 s window +
+    # 1 s + 20 s load change
+    out = tmp_path / "b.h5"
+    assert main(["run", protocol, "--sim", "--adaptive", "--budget", "1s", "--progress",
+                 "none", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    stop = (f"budget 1 s of bench time is less than the first point's modelled "
+            f"{first_s:.3g} s")
+    assert f"adaptive_stop = {stop}" in printed
+    with store.open(out, "r") as a:
+        run = a.runs[-1]
+        assert run.status == "complete" and len(run.points) == 0
+        assert dict(run.summary)["adaptive_stop"] == stop

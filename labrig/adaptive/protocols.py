@@ -266,7 +266,9 @@ class _Adaptive(Protocol):
         return dataclasses.replace(point, values=values)
 
     def summarize(self, points) -> dict[str, Any]:
-        return {**super().summarize(points), **self.adaptive_summary()}
+        # no point when the budget does not allow the first: the base summary needs points
+        base = super().summarize(points) if len(points) else {}
+        return {**base, **self.adaptive_summary()}
 
     def adaptive_summary(self) -> dict[str, Any]:
         """The stop reason and the final estimate (the loop's fit of every point)."""
