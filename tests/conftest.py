@@ -14,8 +14,8 @@ LONGEST_FIRST = ("test_targets_bench.py", "test_fit_examples.py", "test_fit.py",
                  "test_fit_paths.py", "test_fit_import_truths.py", "test_cli_model.py",
                  "test_targets_bench_campaign.py", "test_api.py", "test_cli_properties.py",
                  "test_fit_ladder.py", "test_fit_archive.py", "test_sweep.py", "test_errors.py",
-                 "test_fit_dask.py", "test_hostile_archive.py", "test_adaptive_run.py",
-                 "test_fit_progress.py", "test_reference_solver.py")
+                 "test_fit_dask.py", "test_adaptive_campaign_cli.py", "test_hostile_archive.py",
+                 "test_adaptive_run.py", "test_fit_progress.py", "test_reference_solver.py")
 
 
 def pytest_collection_modifyitems(items):
