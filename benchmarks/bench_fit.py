@@ -205,7 +205,7 @@ class TimedTasks:
     def ncores(self) -> dict[int, int]:
         return {k: 1 for k in range(self.n)}
 
-    def submit(self, fn, *args, pure=True, **kwargs):
+    def submit(self, fn, *args, pure=True, key=None, **kwargs):
         t = time.thread_time()
         out = fn(*args, **kwargs)
         self._pending.append(time.thread_time() - t)
