@@ -11,7 +11,8 @@ import pytest
 
 from labrig import store
 from labrig.cli import main
-from labrig.fit import FitFailedError, FitOptions, FitResult, fit_archive, write_fit_result
+from labrig.fit import FitFailedError, FitOptions, FitResult, fit_archive, load_fit_data, \
+    write_fit_result
 from labrig.fit.verdicts import POOR_FIT_P, chi2_low_note, fit_failures, misfit_reason
 from labrig.fit.synthetic import SyntheticCampaign, write_synthetic_campaign
 from labrig.physics import longitudinal
@@ -239,3 +240,33 @@ def test_cli_table_and_json(fits, capsys):
         assert word in out
     with store.open(path) as a:
         assert len(a.fits()) == 2          # --no-write stored nothing
+
+
+def test_the_secant_check_holds_a_singular_coordinate(amp_archive):
+    """The amplitude points say nothing on mu (the foot's linear response has no friction):
+    freed beside k3 and the foot gain, mu is a singular direction, its covariances NaN
+    (statistics.covariance). The secant check moves k3 and the foot gain with mu held
+    instead of evaluating the model at a NaN mu (lhs-05 of the recovery bench crashed there:
+    'MotorParams.gamma = nan')."""
+    from labrig.fit.model import Parametrisation, SimSettings, VelocityGroups
+    from labrig.fit.problem import Problem
+    from labrig.fit.statistics import secant_widened, statistics
+
+    with store.open(amp_archive) as a:
+        data = load_fit_data(a, runs=["run-0001"], motor="paper")
+    assert len(data.velocity) == 0 and len(data.amplitude) > 0
+    par = Parametrisation.at(data.motor, 2500.0)
+    names = list(par.names)
+    free = np.isin(names, ["k3_n_per_m", "foot_gain_m_per_v", "mu"])
+    u = par.u_of(par.start)
+    groups = VelocityGroups(data.velocity)
+    problem = Problem(par, data, groups, np.arange(len(data.amplitude)), np.zeros(0, int), u,
+                      np.flatnonzero(free), SimSettings((), 40, data.steps_per_cycle))
+    x = problem.x0
+    st = statistics(par, problem, x, free)
+    i_mu = list(np.flatnonzero(free)).index(names.index("mu"))
+    cov = st["cov_cond"][np.ix_(np.flatnonzero(free), np.flatnonzero(free))]
+    assert np.isinf(cov[i_mu, i_mu]) and np.isnan(cov[0, i_mu])  # mu: singular
+    out, factors = secant_widened(problem, x, free, st)
+    assert np.all(np.isfinite(factors)) and np.all(factors >= 1.0)
+    assert np.isinf(out["cov_cond"][names.index("mu"), names.index("mu")])

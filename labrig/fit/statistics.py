@@ -135,7 +135,9 @@ def secant_widened(problem: Problem, x, free: np.ndarray, st: Statistics,
         sk = math.sqrt(cov[k, k]) if cov[k, k] > 0 else 0.0
         if not (math.isfinite(sk) and sk > 0):
             continue
-        d = cov[:, k] / sk
+        # a coordinate in a singular direction (NaN covariances, labrig.fit.statistics.
+        # covariance) has no regression on this one: held
+        d = np.where(np.isfinite(cov[:, k]), cov[:, k], 0.0) / sk
         for t in (-SECANT_SIGMAS, SECANT_SIGMAS):
             xt = np.asarray(x, float) + t * d
             if np.any(xt < lo) or np.any(xt > hi):
