@@ -347,7 +347,10 @@ def garbage_server():
                         break
                     if not data:
                         break
-                    conn.sendall(b"\xff\xfe garbage \x01\n" * data.count(b"\n"))
+                    try:
+                        conn.sendall(b"\xff\xfe garbage \x01\n" * data.count(b"\n"))
+                    except OSError:  # the driver hung up on the garbage: as it should
+                        break
 
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
