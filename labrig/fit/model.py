@@ -45,7 +45,6 @@ import numpy as np
 import pandas as pd
 
 from labrig.physics import longitudinal, simulate
-from labrig.physics.simulate import single_threaded
 from labrig.physics.kinematics import StackDrive, tip_motion
 from labrig.physics.params import MotorParams
 from labrig.fit.data import DEFAULT_WINDOW_CYCLES
@@ -366,8 +365,8 @@ def submit_one_thread(client: Client, fn: Callable[..., object], *args: object,
                       **kwargs: object) -> Future:
     """``client.submit(fn, *args, **kwargs)`` (impure) run on one numba thread on its worker
     (:func:`labrig.physics.simulate.single_threaded`), its task key named after ``fn``."""
-    return client.submit(single_threaded, fn, *args, key=f"{fn.__name__}-{uuid.uuid4().hex}",
-                         pure=False, **kwargs)
+    return client.submit(simulate.single_threaded, fn, *args,
+                         key=f"{fn.__name__}-{uuid.uuid4().hex}", pure=False, **kwargs)
 
 
 class VelocityGroups:

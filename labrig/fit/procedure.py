@@ -254,12 +254,13 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
     considered = (~is_term & ~is_held) | free
     chi_end = problem.chi2(x)
     x, st, unsettled = _settled(par, problem, x, free, st, considered, u_start)
+    chi_settled = problem.chi2(x)
     if max(unsettled.values(), default=0.0) > SETTLE_SIGMA and \
-            problem.chi2(x) < RESUME_CHI2_FRACTION * chi_end:
+            chi_settled < RESUME_CHI2_FRACTION * chi_end:
         # the settle step left the passes' end far behind, still moving: they stopped (out of
         # passes, or their selection cycling) away from an optimum; they go on from there
         log.info("fit: the settle step lowered chi2 %.4g -> %.4g and would move on; local "
-                 "passes again from there", chi_end, problem.chi2(x))
+                 "passes again from there", chi_end, chi_settled)
         u, x, problem, amp_reasons, vel_reasons = run_passes(
             par, data, groups, problem.split(x), free, opts, spc, passes, robust_first=False)
         st = statistics(par, problem, x, free, considered=considered)
@@ -376,7 +377,7 @@ def fit_data(data: FitData, options: FitOptions | None = None, *, client: Any = 
         log.warning("fit failed: %s", f)
     residuals = _residual_table(data, problem, x, amp_reasons, vel_reasons)
     misfit = (residuals_by_range(residuals, st["chi2"])
-              if any("far above 1" in f for f in failures) else [])
+              if rejected else [])
     hints = advice(par, u, data, free_names, {n: params[n].identified for n in params},
                    bool(failures), misfit, ladder)
     i_k3, i_gf = names.index("k3_n_per_m"), names.index("force_gain_n_per_v")

@@ -68,10 +68,19 @@ def misfit_reason(chi2: float, dof: int) -> str:
     ``POOR_FIT_P``, far *above* its degrees of freedom); empty otherwise. The covariance scaled
     by the reduced chi-squared still assumes the model is right: a systematic misfit biases the
     values by more than any error it gives (docs/fitting.md, what the errors mean)."""
-    if dof <= 0 or not math.isfinite(chi2) or chi2_dist.sf(chi2, dof) >= POOR_FIT_P / 2:
+    if _rejecting_p(chi2, dof) is None:
         return ""
     return (f"the model does not describe the data (reduced chi2 {chi2 / dof:.3g}): its error "
             "does not cover the misfit")
+
+
+def _rejecting_p(chi2: float, dof: int) -> float | None:
+    """The upper-tail p-value of ``chi2`` when it rejects the model (below ``POOR_FIT_P / 2``,
+    the two-sided test's upper half), else None (also without degrees of freedom)."""
+    if dof <= 0:
+        return None
+    p_hi = float(chi2_dist.sf(chi2, dof))
+    return p_hi if p_hi < POOR_FIT_P / 2 else None
 
 
 def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
@@ -82,13 +91,10 @@ def fit_failures(chi2: float, dof: int, n_data: int, n_free: int, n_points: int,
     out = []
     if dof <= 0:
         out.append(f"{n_data} data points for {n_free} parameters: no degrees of freedom")
-    else:
-        p_hi = float(chi2_dist.sf(chi2, dof))
-        p_lo = float(chi2_dist.cdf(chi2, dof))
-        if p_hi < POOR_FIT_P / 2:
-            out.append(f"reduced chi2 = {chi2 / dof:.3g} for {dof} degrees of freedom is far "
-                       f"above 1 (two-sided p = {2 * p_hi:.2g} < {POOR_FIT_P:g}): "
-                       "the model does not describe the data within their errors")
+    elif (p_hi := _rejecting_p(chi2, dof)) is not None:
+        out.append(f"reduced chi2 = {chi2 / dof:.3g} for {dof} degrees of freedom is far "
+                   f"above 1 (two-sided p = {2 * p_hi:.2g} < {POOR_FIT_P:g}): "
+                   "the model does not describe the data within their errors")
     if n_points and n_left_out > MAX_LEFT_OUT_FRACTION * n_points:
         hint = (f"; {n_contact_loss} velocity points are in contact loss, left out by "
                 "--contact-margin (FitOptions.contact_margin): without it the fit uses them"
